@@ -1,0 +1,65 @@
+"""The registry of wireframe methods: every method is ``predict(scene) -> Wireframe``.
+
+``script.py``, the evaluator, the tuner and the tests all get methods from here::
+
+    method = get_method("baseline-tuned")
+    wireframe = method.predict(scene)
+
+Modules register their methods with ``@register("name")`` on a zero-argument factory;
+the modules that hold methods are imported lazily on first lookup so that importing
+this registry stays cheap.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Callable, Protocol
+
+from .sample import Scene, Wireframe
+
+
+class Method(Protocol):
+    """A wireframe predictor."""
+
+    name: str
+
+    def predict(self, scene: Scene) -> Wireframe:
+        """Predict the roof wireframe of one scene."""
+        ...
+
+
+_FACTORIES: dict[str, Callable[[], Method]] = {}
+#: modules whose import registers methods
+_PROVIDERS: tuple[str, ...] = ("handcrafted_baseline.methods", "s23dr.pointnet.predict")
+
+
+def register(name: str) -> Callable[[Callable[[], Method]], Callable[[], Method]]:
+    """Decorator registering a zero-argument factory under ``name``."""
+
+    def deco(factory: Callable[[], Method]) -> Callable[[], Method]:
+        _FACTORIES[name] = factory
+        return factory
+
+    return deco
+
+
+def _load_providers() -> None:
+    for mod in _PROVIDERS:
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name is None or not mod.startswith(exc.name):
+                raise
+
+
+def available() -> list[str]:
+    """Names of all registered methods."""
+    _load_providers()
+    return sorted(_FACTORIES)
+
+
+def get_method(name: str) -> Method:
+    """A new instance of the method registered as ``name``."""
+    _load_providers()
+    if name not in _FACTORIES:
+        raise KeyError(f"unknown method {name!r}; available: {', '.join(sorted(_FACTORIES)) or 'none'}")
+    return _FACTORIES[name]()
