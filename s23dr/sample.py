@@ -133,11 +133,16 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
     missing = [k for k in PER_VIEW_KEYS if k not in row]
     if missing:
         raise fail(f"missing keys {missing}")
+    bad = [k for k in PER_VIEW_KEYS if not isinstance(row[k], (list, tuple, np.ndarray))]
+    if bad:
+        raise fail(f"per-view keys {bad} are not lists")
     n = len(row["image_ids"])
     if n == 0:
         raise fail("no views")
     lengths = {k: len(row[k]) for k in PER_VIEW_KEYS}
     pose_only = row.get("pose_only_in_colmap")
+    if pose_only is not None and not isinstance(pose_only, (list, tuple, np.ndarray)):
+        raise fail("'pose_only_in_colmap' is not a list")
     if pose_only is not None:
         lengths["pose_only_in_colmap"] = len(pose_only)
     if len(set(lengths.values())) != 1:
@@ -159,11 +164,12 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
     views: list[View] = []
     for i in range(n):
         image_id = str(row["image_ids"][i])
-        match = [im for name, im in images.items() if image_id in name]
-        if not match:
+        cim = _match_image(images, image_id)
+        if cim is None:
             raise fail(f"image id {image_id!r} (view {i}) is not in the COLMAP model")
-        cim = match[0]
         colmap_cam = cim["camera"]
+        if not all(np.isfinite(a).all() for a in (colmap_cam.K, colmap_cam.R, colmap_cam.t)):
+            raise fail(f"view {i}: non-finite COLMAP camera")
         bpo = None
         if not pose_only[i]:
             K, R, t = (np.asarray(row[k][i], dtype=np.float64) for k in ("K", "R", "t"))
@@ -193,7 +199,20 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
             raise fail(f"bad GT wireframe: {exc}") from exc
         if len(gt.edges) and (gt.edges.min() < 0 or gt.edges.max() >= len(gt.vertices)):
             raise fail("GT wireframe edge index out of range")
+        if len(gt.edges) and np.any(np.asarray(row["wf_edges"], dtype=np.float64).reshape(-1, 2) != gt.edges):
+            raise fail("GT wireframe edge indices are not whole numbers")
+        if gt.classes is not None and len(gt.classes) != len(gt.edges):
+            raise fail(f"{len(gt.classes)} edge classes for {len(gt.edges)} GT edges")
     return Scene(order_id, views, points, up, variant, gt)
+
+
+def _match_image(images: dict[str, dict[str, Any]], image_id: str) -> dict[str, Any] | None:
+    """The COLMAP image of ``image_id``: exact name or file stem first, else the substring rule."""
+    for name, im in images.items():
+        if name == image_id or Path(name).stem == image_id:
+            return im
+    hits = [im for name, im in images.items() if image_id in name]
+    return hits[0] if hits else None
 
 
 def _bpo_camera(K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, height: int) -> Camera:
@@ -228,6 +247,8 @@ def _to_array(img: Any) -> np.ndarray:
     if isinstance(img, (bytes, bytearray)):
         img = Image.open(io.BytesIO(img))
     if isinstance(img, Image.Image):
+        if img.mode == "P":  # palette images: colours, not indices
+            img = img.convert("RGB")
         return np.array(img)
     raise TypeError(f"unsupported image type {type(img).__name__}")
 

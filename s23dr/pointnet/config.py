@@ -5,8 +5,8 @@ AdamW, batch 128, no augmentation. What the paper leaves open (dropout of Vertex
 slope, GroupNorm groups, learning rate, weight decay, schedule, loss weights) is set to common
 defaults here and marked "not in the paper".
 
-Named presets live in ``CONFIGS``: ``paper`` (the paper's widths), ``cpu`` (about a quarter of
-the widths and 256 points per patch, sized to train on 2 CPU cores) and ``tiny`` (smoke tests).
+Named presets live in ``CONFIGS``: ``paper`` (the paper's widths), ``cpu`` (an eighth of
+the widths and 128 points per patch, sized to train on 2 CPU cores) and ``tiny`` (smoke tests).
 """
 from __future__ import annotations
 
@@ -116,19 +116,19 @@ class Preset:
 
 CONFIGS: dict[str, Preset] = {
     "paper": Preset(VertexNetConfig(), EdgeNetConfig(), TrainConfig()),
-    "cpu": Preset(
+    "cpu": Preset(  # 1/8 of the paper's widths, 128 points: ~0.5 s per step of 128 on 2 idle cores
         VertexNetConfig(
-            n_points=256,
-            conv_widths=(16, 32, 64, 128, 256, 256, 512),
-            attention_hidden=32,
-            shared_widths=(256, 128, 128),
-            head_widths=(128, 64, 32, 16),
+            n_points=128,
+            conv_widths=(8, 16, 32, 64, 128, 128, 256),
+            attention_hidden=16,
+            shared_widths=(128, 64, 64),
+            head_widths=(64, 32, 16, 8),
             groups=8,
         ),
         EdgeNetConfig(
-            n_points=256,
-            conv_widths=(16, 32, 64, 128, 256, 512),
-            mlp_widths=(256, 128, 64, 32, 16),
+            n_points=128,
+            conv_widths=(8, 16, 32, 64, 128, 256),
+            mlp_widths=(128, 64, 32, 16, 8),
         ),
         TrainConfig(
             epochs=10,

@@ -1,0 +1,337 @@
+"""Training patches for VertexNet and EdgeNet from GT-bearing scenes, one output shard per input shard.
+
+    python -m s23dr.pointnet.dataset_gen vertex --data shards/train --out patches/vertex/train
+    python -m s23dr.pointnet.dataset_gen edge --data shards/train --out patches/edge/train --workers 2
+    python -m s23dr.pointnet.dataset_gen both --data synth:256:2025 --out patches   # -> patches/{vertex,edge}
+
+``--data`` is any local source of ``s23dr.data`` (tar shards), or ``synth:N[:VARIANT[:WxH]]``
+for ``N`` synthetic scenes generated on the fly (``--synth-shard-size`` scenes per virtual
+shard). Output: ``OUT/<input shard stem>.safetensors`` in the format ``train.py`` reads
+(vertex: ``points`` (P, N, 11), ``is_vertex``, ``offset`` (P, 3) patch frame, ``vertex_class``,
+``n_valid``; edge: ``points`` (P, N, 6), ``label``, ``n_valid``) and a ``.json`` beside it with
+per-shard statistics. Shards whose output exists are skipped, so an interrupted run resumes.
+
+Vertex patches: every Stage-1 candidate, labelled by ``patches.vertex_targets``.
+
+Edge patches are built from pair proposals over *refined* vertices. At training time no
+VertexNet is needed (``--edge-vertices``):
+
+- ``snapped`` (default): what a good VertexNet outputs. Every GT vertex that has a candidate
+  within ``positive_radius`` becomes one vertex at the GT position plus Gaussian noise
+  (``--noise`` m per axis, the refinement error we expect); GT vertices without a candidate
+  are missing (Stage-1 misses stay missed); each negative candidate survives with
+  probability ``--keep-false`` (the VertexNet's false positives) at its own position; then the
+  inference-time merge. Pairs are labelled by nearest GT within 0.5 m.
+- ``candidates``: the merged candidate centres themselves (coarser, noisier labels).
+
+``--edge-sampling all`` keeps every proposal (the realistic negatives the classifier will meet);
+``balanced`` keeps all positives and as many random proposal negatives per scene (the paper's
+balanced set). ``--add-missed`` also adds matchable GT edges the proposals missed as positives.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import multiprocessing as mp
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from ..sample import Scene, SceneError
+from .candidates import RECOMMENDED, CandidateConfig, find_candidates
+from .pairs import PairConfig, balanced_indices, match_vertices, pair_labels, proposal_recall, propose_pairs
+from .patches import EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches, vertex_targets
+from .predict import merge_vertices
+
+log = logging.getLogger("s23dr.pointnet.dataset_gen")
+
+KINDS = ("vertex", "edge")
+
+
+@dataclass(frozen=True)
+class GenConfig:
+    """How training patches are made (see the module docstring)."""
+
+    n_points: int = 1024  # points per patch written (train.py resamples to its model's n_points)
+    edge_vertices: str = "snapped"  # "snapped" | "candidates"
+    noise: float = 0.15  # m, per axis, on snapped vertices
+    keep_false: float = 0.3  # probability a negative candidate survives as a (false) vertex
+    merge_distance: float = 0.5  # as PipelineConfig.merge_distance
+    label_radius: float = 0.5  # pair end <-> GT vertex matching radius
+    edge_sampling: str = "all"  # "all" | "balanced"
+    neg_per_pos: float = 1.0  # "balanced": negatives per positive
+    add_missed: bool = False
+    seed: int = 0
+    candidates: CandidateConfig = RECOMMENDED  # the paper's Stage 1 plus the depth fallback
+    vertex_patch: VertexPatchConfig = field(default_factory=VertexPatchConfig)
+    edge_patch: EdgePatchConfig = field(default_factory=EdgePatchConfig)
+    pairs: PairConfig = field(default_factory=PairConfig)
+
+
+# --------------------------------------------------------------------------- one scene
+
+def training_vertices(ctx: SceneContext, centers: np.ndarray, cfg: GenConfig, rng: np.random.Generator
+                      ) -> np.ndarray:
+    """Stand-in for the refined vertices of a scene with GT (see ``--edge-vertices``)."""
+    gt = ctx.scene.gt
+    if cfg.edge_vertices == "candidates":
+        xyz, w = centers, np.ones(len(centers))
+    elif cfg.edge_vertices == "snapped":
+        tgt = vertex_targets(ctx, centers, gt, cfg.vertex_patch)
+        hit = np.unique(tgt.gt_index[tgt.gt_index >= 0])
+        snapped = gt.vertices[hit] + rng.normal(0.0, cfg.noise, (len(hit), 3)) if len(hit) else np.zeros((0, 3))
+        false = centers[(tgt.is_vertex < 0.5) & (rng.random(len(centers)) < cfg.keep_false)]
+        xyz = np.concatenate([snapped, false])
+        w = np.concatenate([np.full(len(snapped), 2.0), np.ones(len(false))])
+    else:
+        raise ValueError(f"unknown edge_vertices {cfg.edge_vertices!r}")
+    merged, _ = merge_vertices(xyz, w, cfg.merge_distance)
+    return merged
+
+
+def scene_patches(scene: Scene, kinds: tuple[str, ...], cfg: GenConfig, rng: np.random.Generator
+                  ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, float]]:
+    """Patch arrays per kind and statistics of one GT-bearing scene."""
+    ctx = SceneContext(scene)
+    cands = find_candidates(scene, cfg.candidates)
+    gt = scene.gt
+    out: dict[str, dict[str, np.ndarray]] = {}
+    stats: dict[str, float] = {"n_candidates": len(cands), "n_gt_vertices": len(gt.vertices), "n_gt_edges": len(gt.edges)}
+    if len(cands):
+        d = np.linalg.norm(cands.centers[:, None] - gt.vertices[None], axis=2) if len(gt.vertices) else None
+        if d is not None:
+            stats["cand_recall_1m"] = float((d.min(axis=0) <= 1.0).mean())
+            stats["cand_recall_05m"] = float((d.min(axis=0) <= 0.5).mean())
+    if "vertex" in kinds:
+        tgt = vertex_targets(ctx, cands.centers, gt, cfg.vertex_patch)
+        p = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))], cfg.vertex_patch, rng,
+                           n_points=cfg.n_points)
+        out["vertex"] = {"points": p.points, "is_vertex": tgt.is_vertex.astype(np.float32),
+                         "offset": tgt.offset.astype(np.float32), "vertex_class": tgt.vertex_class,
+                         "n_valid": p.n_valid}
+        stats["n_vertex_pos"] = float(tgt.is_vertex.sum())
+    if "edge" in kinds:
+        verts = training_vertices(ctx, cands.centers, cfg, rng)
+        props = propose_pairs(ctx, verts, cfg.pairs)
+        pairs = props.pairs
+        label, _ = pair_labels(verts, pairs, gt, cfg.label_radius)
+        rec = proposal_recall(verts, props, gt, cfg.label_radius)
+        stats.update(n_vertices=len(verts), n_proposals=len(pairs), n_all_pairs=props.n_all,
+                     n_matchable=rec.n_matchable, n_covered=rec.n_covered)
+        if cfg.add_missed and len(gt.edges):
+            pairs, label = _with_missed(verts, pairs, label, gt, cfg.label_radius)
+        if cfg.edge_sampling == "balanced":
+            sel = balanced_indices(label, rng, cfg.neg_per_pos)
+            pairs, label = pairs[sel], label[sel]
+        elif cfg.edge_sampling != "all":
+            raise ValueError(f"unknown edge_sampling {cfg.edge_sampling!r}")
+        p = edge_patches(ctx, verts[pairs[:, 0]], verts[pairs[:, 1]], cfg.edge_patch, rng, n_points=cfg.n_points)
+        out["edge"] = {"points": p.points, "label": label.astype(np.float32), "n_valid": p.n_valid}
+        stats["n_edge_pos"] = float(label.sum())
+        stats["n_edge_patches"] = float(len(label))
+    return out, stats
+
+
+def _with_missed(verts: np.ndarray, pairs: np.ndarray, label: np.ndarray, gt, radius: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Append a pair for each GT edge with both ends matched that no proposal covers."""
+    g = match_vertices(verts, gt.vertices, radius, "nearest")
+    _, which = pair_labels(verts, pairs, gt, radius)
+    covered = set(which[which >= 0].tolist())
+    first = {}
+    for i in np.argsort(np.linalg.norm(verts - gt.vertices[np.maximum(g, 0)], axis=1)):
+        if g[i] >= 0:
+            first.setdefault(int(g[i]), int(i))
+    extra = [(min(first[a], first[b]), max(first[a], first[b])) for k, (a, b) in enumerate(gt.edges)
+             if k not in covered and a in first and b in first and first[a] != first[b]]
+    if not extra:
+        return pairs, label
+    return (np.concatenate([pairs, np.array(extra, dtype=np.int64)]),
+            np.concatenate([label, np.ones(len(extra), dtype=bool)]))
+
+
+# --------------------------------------------------------------------------- shards
+
+@dataclass(frozen=True)
+class InputShard:
+    """One unit of work: a tar shard, or a slice of synthetic scenes."""
+
+    name: str
+    path: str | None = None
+    synth: tuple[int, int, str, tuple[int, int] | None] | None = None  # (first, count, variant, size)
+
+
+def input_shards(data: str, synth_shard_size: int = 16) -> list[InputShard]:
+    """Work units of ``--data`` (see the module docstring)."""
+    if data.startswith("synth:"):
+        parts = data.split(":")
+        n = int(parts[1])
+        variant = parts[2] if len(parts) > 2 and parts[2] else "2025"
+        size = tuple(int(v) for v in parts[3].lower().split("x")) if len(parts) > 3 else None
+        return [InputShard(f"synth{variant}-{a:06d}", synth=(a, min(synth_shard_size, n - a), variant, size))
+                for a in range(0, n, synth_shard_size)]
+    from ..data import list_shards
+
+    shards = list_shards(data)
+    names = [Path(s).name.split(".")[0] for s in shards]
+    if len(set(names)) != len(names):  # same stem in different folders
+        names = [f"{Path(s).parent.name}-{n}" for s, n in zip(shards, names)]
+    return [InputShard(n, path=str(s)) for n, s in zip(names, shards)]
+
+
+def _rows(shard: InputShard) -> Iterator[dict[str, Any]]:
+    if shard.synth is not None:
+        from ..synth import make_row
+
+        first, count, variant, size = shard.synth
+        for k in range(first, first + count):
+            yield make_row(k, variant=variant, image_size=size)
+    else:
+        from ..data import read_shard
+
+        yield from read_shard(shard.path)
+
+
+def _outputs(out: Path, kinds: tuple[str, ...], name: str) -> dict[str, Path]:
+    if len(kinds) == 1:
+        return {kinds[0]: out / f"{name}.safetensors"}
+    return {k: out / k / f"{name}.safetensors" for k in kinds}
+
+
+def process_shard(shard: InputShard, kinds: tuple[str, ...], out: Path, cfg: GenConfig) -> dict[str, Any]:
+    """Write the patch shards of one input shard (skipped when all exist); returns its statistics."""
+    from safetensors.numpy import save_file
+
+    paths = _outputs(out, kinds, shard.name)
+    if all(p.exists() for p in paths.values()):
+        return {"shard": shard.name, "skipped": True}
+    seed = int(np.frombuffer(shard.name.encode(), dtype=np.uint8).astype(np.int64).sum()) + 7919 * cfg.seed
+    rng = np.random.default_rng(seed)
+    acc: dict[str, list[dict[str, np.ndarray]]] = {k: [] for k in kinds}
+    scene_stats = []
+    for row in _rows(shard):
+        try:
+            scene = Scene.from_row(row)
+        except SceneError as exc:
+            log.warning("%s: skipping a row: %s", shard.name, exc)
+            continue
+        if scene.gt is None or len(scene.gt.vertices) == 0:
+            log.warning("%s: scene %s has no GT; skipped", shard.name, scene.order_id)
+            continue
+        arrays, stats = scene_patches(scene, kinds, cfg, rng)
+        stats["order_id"] = scene.order_id
+        scene_stats.append(stats)
+        for k in kinds:
+            acc[k].append(arrays[k])
+    for k, p in paths.items():
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tensors = _concat(acc[k], k, cfg.n_points)
+        tmp = p.with_name(p.name + ".part")
+        save_file(tensors, str(tmp), metadata={"source": shard.name, "kind": k})
+        os.replace(tmp, p)
+        p.with_suffix(".json").write_text(json.dumps({"shard": shard.name, "kind": k, "n_patches": len(tensors["points"]),
+                                                      "scenes": scene_stats}, indent=1))
+    return {"shard": shard.name, "skipped": False, "scenes": scene_stats}
+
+
+def _concat(parts: list[dict[str, np.ndarray]], kind: str, n: int) -> dict[str, np.ndarray]:
+    c = 11 if kind == "vertex" else 6
+    if not parts:
+        empty = {"points": np.zeros((0, n, c), np.float32), "n_valid": np.zeros(0, np.int64)}
+        if kind == "vertex":
+            empty.update(is_vertex=np.zeros(0, np.float32), offset=np.zeros((0, 3), np.float32),
+                         vertex_class=np.zeros(0, np.int64))
+        else:
+            empty["label"] = np.zeros(0, np.float32)
+        return empty
+    return {key: np.ascontiguousarray(np.concatenate([p[key] for p in parts])) for key in parts[0]}
+
+
+def _work(args: tuple[InputShard, tuple[str, ...], Path, GenConfig]) -> dict[str, Any]:
+    return process_shard(*args)
+
+
+def _init_worker() -> None:
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def generate(data: str, out: str | os.PathLike, kinds: tuple[str, ...], cfg: GenConfig = GenConfig(),
+             workers: int = 1, synth_shard_size: int = 16, progress: bool = True) -> list[dict[str, Any]]:
+    """Patch shards for every input shard of ``data`` under ``out``; returns per-shard statistics."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    shards = input_shards(data, synth_shard_size)
+    log.info("%d input shards from %s -> %s (%s)", len(shards), data, out, ", ".join(kinds))
+    jobs = [(s, kinds, out, cfg) for s in shards]
+    results = []
+    bar = tqdm(total=len(jobs), desc="patch shards", unit="shard", disable=not progress)
+    if workers <= 1:
+        for j in jobs:
+            results.append(_work(j))
+            bar.update()
+    else:
+        with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
+            for r in pool.imap_unordered(_work, jobs):
+                results.append(r)
+                bar.update()
+    bar.close()
+    summary = summarize(results)
+    if summary:
+        log.info("summary: %s", json.dumps(summary))
+    return results
+
+
+def summarize(results: list[dict[str, Any]]) -> dict[str, float]:
+    """Totals over the shards written in this run (skipped ones are not re-read)."""
+    scenes = [s for r in results for s in r.get("scenes", [])]
+    if not scenes:
+        return {}
+    out: dict[str, float] = {"scenes": len(scenes)}
+    for key in ("n_candidates", "n_vertex_pos", "n_proposals", "n_all_pairs", "n_edge_pos", "n_edge_patches"):
+        vals = [s[key] for s in scenes if key in s]
+        if vals:
+            out[f"{key}_per_scene"] = float(np.mean(vals))
+    for key in ("cand_recall_1m", "cand_recall_05m"):
+        vals = [s[key] for s in scenes if key in s]
+        if vals:
+            out[key] = float(np.mean(vals))
+    m = sum(s.get("n_matchable", 0) for s in scenes)
+    if m:
+        out["proposal_recall"] = sum(s.get("n_covered", 0) for s in scenes) / m
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line (see the module docstring)."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("kind", choices=(*KINDS, "both"))
+    ap.add_argument("--data", required=True, help="local shard source or synth:N[:VARIANT[:WxH]]")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--n-points", type=int, default=GenConfig.n_points)
+    ap.add_argument("--edge-vertices", choices=("snapped", "candidates"), default=GenConfig.edge_vertices)
+    ap.add_argument("--noise", type=float, default=GenConfig.noise)
+    ap.add_argument("--keep-false", type=float, default=GenConfig.keep_false)
+    ap.add_argument("--edge-sampling", choices=("all", "balanced"), default=GenConfig.edge_sampling)
+    ap.add_argument("--add-missed", action="store_true")
+    ap.add_argument("--synth-shard-size", type=int, default=16)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = GenConfig(n_points=a.n_points, edge_vertices=a.edge_vertices, noise=a.noise, keep_false=a.keep_false,
+                    edge_sampling=a.edge_sampling, add_missed=a.add_missed, seed=a.seed)
+    kinds = KINDS if a.kind == "both" else (a.kind,)
+    generate(a.data, a.out, kinds, cfg, a.workers, a.synth_shard_size)
+    log.info("config: %s", json.dumps(asdict(cfg), default=str))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,225 @@
+"""The paper's inference pipeline (§III-B) as a ``predict(scene) -> Wireframe`` method.
+
+    candidates (Stage 1) -> vertex patches -> VertexNet -> keep p >= 0.59, apply offsets
+    -> merge refined vertices closer than ``merge_distance`` -> pair proposals (pairs.py)
+    -> edge patches -> EdgeNet -> keep p >= 0.65 -> Wireframe (edge classes: Gestalt votes)
+
+Ablation rows of the paper's Table I (``use_vertex_classifier``, ``use_edge_classifier``):
+
+- ``pointnet-noclass``: "our method": candidate centres as vertices, edges by Gestalt support
+  (the proposals that ``noclass_min_views`` views support), no network;
+- ``pointnet-vertexclass``: "+ vertex classification": VertexNet filters and refines, edges by
+  Gestalt support;
+- ``pointnet``: "+ edge classification": both networks.
+
+Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
+``weights/edge_net`` by default) on first use; the patch sizes follow the loaded models'
+``n_points``. ``last_metrics`` holds per-stage timings and counts of the latest scene.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..methods import register
+from ..sample import Scene, Wireframe
+from .candidates import RECOMMENDED, CandidateConfig, Candidates, find_candidates
+from .pairs import PairConfig, Proposals, collinear_redundant, propose_pairs
+from .patches import EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Inference settings; thresholds are the paper's best (0.59 vertex, 0.65 edge)."""
+
+    vertex_weights: str = "vertex_net"
+    edge_weights: str = "edge_net"
+    use_vertex_classifier: bool = True
+    use_edge_classifier: bool = True
+    vertex_threshold: float = 0.59
+    edge_threshold: float = 0.65
+    apply_offsets: bool = True
+    max_offset: float = 2.0  # m: predicted offsets are clipped to the patch half size
+    merge_distance: float = 0.5  # m: refined vertices closer than this are merged (greedy, by confidence)
+    noclass_min_views: int = 2  # edges by Gestalt support: views that must support the pair
+    drop_isolated: bool = False  # drop vertices without an edge (not in the paper)
+    suppress_collinear: bool = True  # drop an edge i-j when kept edges i-k, k-j run along it (not in the paper)
+    collinear_dist: float = 0.4  # m: how close k must be to the segment i-j
+    batch_size: int = 256
+    device: str | None = None  # None: cuda when available
+    seed: int = 0
+    candidates: CandidateConfig = RECOMMENDED  # the paper's Stage 1 plus the depth fallback
+    vertex_patch: VertexPatchConfig = field(default_factory=VertexPatchConfig)
+    edge_patch: EdgePatchConfig = field(default_factory=EdgePatchConfig)
+    pairs: PairConfig = field(default_factory=PairConfig)
+
+
+def merge_vertices(xyz: np.ndarray, weight: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy merging: the most confident unassigned vertex absorbs the unassigned ones within ``distance``.
+
+    Returns merged positions (weighted means) and the group of each input vertex. Unlike
+    connected components of the radius graph, chains of close vertices do not collapse.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    n = len(xyz)
+    group = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return xyz, group
+    w = np.maximum(np.asarray(weight, dtype=np.float64).reshape(-1), 1e-6)
+    nbrs = cKDTree(xyz).query_ball_point(xyz, r=distance)
+    g = 0
+    for i in np.argsort(-w, kind="stable"):
+        if group[i] >= 0:
+            continue
+        nb = np.asarray(nbrs[i], dtype=np.int64)
+        nb = nb[group[nb] < 0]
+        group[nb] = g
+        g += 1
+    sums = np.zeros((g, 3))
+    np.add.at(sums, group, xyz * w[:, None])
+    wsum = np.bincount(group, weights=w, minlength=g)
+    return sums / wsum[:, None], group
+
+
+class PointNetPipeline:
+    """Candidates -> VertexNet -> proposals -> EdgeNet (see the module docstring)."""
+
+    def __init__(self, cfg: PipelineConfig = PipelineConfig(), name: str = "pointnet"):
+        self.cfg = cfg
+        self.name = name
+        self._vertex_net = None
+        self._edge_net = None
+        self.last_metrics: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ models
+
+    @property
+    def device(self):
+        import torch
+
+        return torch.device(self.cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+
+    def _load(self, name: str):
+        from .weights import load_model
+
+        return load_model(name, device=self.device)
+
+    @property
+    def vertex_net(self):
+        """The VertexNet (loaded on first use)."""
+        if self._vertex_net is None:
+            self._vertex_net = self._load(self.cfg.vertex_weights)
+        return self._vertex_net
+
+    @property
+    def edge_net(self):
+        """The EdgeNet (loaded on first use)."""
+        if self._edge_net is None:
+            self._edge_net = self._load(self.cfg.edge_weights)
+        return self._edge_net
+
+    def _run(self, net, points: np.ndarray, n_valid: np.ndarray):
+        """Batched no-grad forward of (P, N, C) patches -> list of per-batch outputs on the CPU."""
+        import torch
+
+        outs = []
+        mask_all = np.arange(points.shape[1])[None, :] < np.maximum(n_valid, 1)[:, None]
+        with torch.no_grad():
+            for s in range(0, len(points), self.cfg.batch_size):
+                x = torch.from_numpy(np.ascontiguousarray(points[s : s + self.cfg.batch_size].transpose(0, 2, 1)))
+                m = torch.from_numpy(mask_all[s : s + self.cfg.batch_size])
+                out = net(x.to(self.device), m.to(self.device))
+                outs.append([t.float().cpu().numpy() for t in out])
+        return [np.concatenate([o[k] for o in outs]) for k in range(len(outs[0]))] if outs else []
+
+    # ------------------------------------------------------------------ stages
+
+    def refine(self, ctx: SceneContext, cands: Candidates, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Stage 2: vertices (M, 3) and confidences (M,) from the candidates."""
+        cfg = self.cfg
+        if not cfg.use_vertex_classifier:
+            return cands.centers.copy(), cands.sizes().astype(np.float64)
+        net = self.vertex_net
+        patches = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))], cfg.vertex_patch,
+                                 rng, n_points=net.conf.n_points)
+        offset, _score, logit = self._run(net, patches.points, patches.n_valid)
+        prob = 1.0 / (1.0 + np.exp(-logit))
+        keep = prob >= cfg.vertex_threshold
+        xyz = cands.centers[keep].copy()
+        if cfg.apply_offsets:
+            off = np.clip(offset[keep], -cfg.max_offset, cfg.max_offset)
+            xyz += ctx.from_frame(off)
+        return xyz, prob[keep]
+
+    def connect(self, ctx: SceneContext, vertices: np.ndarray, props: Proposals, rng: np.random.Generator
+                ) -> np.ndarray:
+        """Stage 3: mask (P,) of the proposals kept as edges."""
+        cfg = self.cfg
+        if len(props) == 0:
+            return np.zeros(0, dtype=bool)
+        if not cfg.use_edge_classifier:
+            return props.n_views >= cfg.noclass_min_views
+        net = self.edge_net
+        patches = edge_patches(ctx, vertices[props.pairs[:, 0]], vertices[props.pairs[:, 1]], cfg.edge_patch, rng,
+                               n_points=net.conf.n_points)
+        (logit,) = self._run(net, patches.points, patches.n_valid)
+        return 1.0 / (1.0 + np.exp(-logit)) >= cfg.edge_threshold
+
+    def predict(self, scene: Scene) -> Wireframe:
+        """The roof wireframe of one scene."""
+        cfg = self.cfg
+        rng = np.random.default_rng(cfg.seed)
+        t = [time.perf_counter()]
+        ctx = SceneContext(scene)
+        cands = find_candidates(scene, cfg.candidates)
+        t.append(time.perf_counter())
+        vertices, conf = self.refine(ctx, cands, rng) if len(cands) else (np.zeros((0, 3)), np.zeros(0))
+        vertices, _ = merge_vertices(vertices, conf, cfg.merge_distance)
+        t.append(time.perf_counter())
+        props = propose_pairs(ctx, vertices, cfg.pairs)
+        t.append(time.perf_counter())
+        keep = self.connect(ctx, vertices, props, rng)
+        t.append(time.perf_counter())
+        edges, classes = props.pairs[keep], props.edge_class[keep]
+        if cfg.suppress_collinear and len(edges) > 2:
+            red = collinear_redundant(vertices, edges, cfg.collinear_dist)
+            edges, classes = edges[~red], classes[~red]
+        if cfg.drop_isolated and len(edges):
+            used = np.unique(edges)
+            remap = np.full(len(vertices), -1, dtype=np.int64)
+            remap[used] = np.arange(len(used))
+            vertices, edges = vertices[used], remap[edges]
+        self.last_metrics = {
+            "n_candidates": float(len(cands)), "n_vertices": float(len(vertices)),
+            "n_proposals": float(len(props)), "n_all_pairs": float(props.n_all), "n_edges": float(len(edges)),
+            "t_candidates": t[1] - t[0], "t_vertices": t[2] - t[1], "t_pairs": t[3] - t[2], "t_edges": t[4] - t[3],
+        }
+        if len(vertices) < 2:
+            return Wireframe.empty()
+        return Wireframe(vertices, edges, classes)
+
+
+def pipeline(name: str, **overrides) -> PointNetPipeline:
+    """A pipeline with ``PipelineConfig`` fields overridden."""
+    return PointNetPipeline(replace(PipelineConfig(), **overrides), name=name)
+
+
+@register("pointnet")
+def _full() -> PointNetPipeline:
+    return pipeline("pointnet")
+
+
+@register("pointnet-noclass")
+def _noclass() -> PointNetPipeline:
+    return pipeline("pointnet-noclass", use_vertex_classifier=False, use_edge_classifier=False)
+
+
+@register("pointnet-vertexclass")
+def _vertexclass() -> PointNetPipeline:
+    return pipeline("pointnet-vertexclass", use_edge_classifier=False)

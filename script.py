@@ -1,0 +1,344 @@
+#!/usr/bin/env python
+"""S23DR competition entry: params.json -> test shards -> method -> submission.parquet.
+
+In the competition (a ``params.json`` in the working directory, or ``--params``): reads the
+test shards under ``/tmp/data`` (public, then private; snapshot from the hub when missing),
+predicts every sample within ``time_limit`` and writes ``output_path/submission.parquet``
+(and any other ``submission_filenames``; a ``.json`` name gets a JSON list of rows).
+
+Locally::
+
+    python script.py                                 # demo: 8 synthetic scenes, prints the score table
+    python script.py --data DIR --output sub.parquet # any source s23dr.data reads (folder, glob, hub id)
+    python script.py --data DIR --method baseline --limit 20 --workers 2 --time-limit 600
+
+Every sample gets one row, in input order; a sample that fails gets the empty solution.
+Logs go to stderr; the score table (when the data has GT) to stdout.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Callable
+
+START = time.monotonic()  # the time limit counts from here
+REPO = Path(__file__).resolve().parent
+WEIGHTS = REPO / "weights"
+#: weights/ globs the pointnet method needs, unless s23dr.pointnet.predict says (``weights_ready()``)
+POINTNET_GLOBS: tuple[str, ...] = ("vertex*.safetensors", "edge*.safetensors")
+COMPETITION_DATA_ENV = "S23DR_COMPETITION_DATA"  # overrides /tmp/data (tests)
+CACHE_ENV = "S23DR_CACHE"  # overrides ~/.cache/s23dr
+
+log = logging.getLogger("s23dr.script")
+
+
+# --------------------------------------------------------------------------- configuration
+
+@dataclass(frozen=True)
+class Params:
+    """The keys of the competition's ``params.json`` this script uses."""
+
+    competition_id: str | None = None
+    dataset: str | None = None
+    output_path: str = "/tmp/model"
+    time_limit: float = 7200.0
+    submission_filenames: tuple[str, ...] = ("submission.parquet",)
+    token: str | None = None  # passed to the hub download, never logged
+
+    @classmethod
+    def read(cls, path: Path) -> "Params":
+        """Read ``params.json``; unknown keys are ignored."""
+        raw = json.loads(path.read_text())
+        known = {f.name for f in fields(cls)}
+        kw: dict[str, Any] = {k: v for k, v in raw.items() if k in known and v is not None}
+        if "submission_filenames" in kw:
+            names = kw["submission_filenames"]
+            kw["submission_filenames"] = (names,) if isinstance(names, str) else tuple(names)
+        if "time_limit" in kw:
+            kw["time_limit"] = float(kw["time_limit"])
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class Demo:
+    """The embedded local default: a small synthetic set, made once and cached."""
+
+    scenes: int = 8
+    seed: int = 0
+    variants: tuple[str, ...] = ("2025", "2026")
+    image_size: tuple[int, int] = (256, 192)
+    version: str = "v1"  # bump to remake cached demo sets
+
+    @property
+    def folder(self) -> Path:
+        root = Path(os.environ.get(CACHE_ENV, Path.home() / ".cache" / "s23dr"))
+        return root / f"demo-{self.version}-{self.scenes}x{self.image_size[0]}x{self.image_size[1]}-s{self.seed}"
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What one run does: read ``source``, predict with ``method``, write ``outputs``."""
+
+    mode: str  # "competition", "local" or "demo"
+    source: str
+    outputs: tuple[Path, ...]
+    method: str
+    fallback: str | None
+    workers: int
+    time_limit: float | None
+    limit: int | None
+
+
+def default_method(weights: Path = WEIGHTS) -> str:
+    """"pointnet" when its weights are there and it is registered, else "baseline-tuned" when
+    ``weights/baseline_tuned.json`` exists, else "baseline"."""
+    if pointnet_ready(weights):
+        return "pointnet"
+    if (weights / "baseline_tuned.json").is_file():
+        return "baseline-tuned"
+    return "baseline"
+
+
+def pointnet_ready(weights: Path = WEIGHTS) -> bool:
+    """The "pointnet" method is registered and its weights are in ``weights``."""
+    if not all(any(weights.glob(g)) for g in POINTNET_GLOBS):
+        return False
+    from s23dr.methods import available
+
+    if "pointnet" not in available():
+        log.warning("%s has PointNet weights but no 'pointnet' method is registered", weights)
+        return False
+    predict = sys.modules.get("s23dr.pointnet.predict")
+    ready = getattr(predict, "weights_ready", None)
+    return bool(ready(weights)) if callable(ready) else True
+
+
+def cpu_count() -> int:
+    """Cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+# --------------------------------------------------------------------------- data
+
+def competition_data_dir() -> Path:
+    """Where the competition puts the test repo (``/tmp/data``)."""
+    return Path(os.environ.get(COMPETITION_DATA_ENV, "/tmp/data"))
+
+
+def fetch_test_data(params: Params, folder: Path) -> bool:
+    """Snapshot the test dataset into ``folder`` when it is missing; False if that fails."""
+    if folder.exists() and any(folder.iterdir()):
+        return True
+    if not params.dataset:
+        log.error("no test data at %s and params.json names no dataset", folder)
+        return False
+    log.info("no test data at %s: downloading %s from the hub", folder, params.dataset)
+    try:
+        from huggingface_hub import snapshot_download
+
+        snapshot_download(params.dataset, repo_type="dataset", local_dir=str(folder), token=params.token or None)
+        return True
+    except Exception as exc:
+        log.error("could not download the test dataset %s into %s: %s: %s",
+                  params.dataset, folder, type(exc).__name__, exc)
+        return False
+
+
+def make_demo(demo: Demo) -> Path:
+    """Synthesise the demo set as shards (reused when already there)."""
+    folder = demo.folder
+    marker = folder / "DONE"
+    if marker.is_file():
+        log.info("demo set: %s (cached)", folder)
+        return folder
+    from s23dr.data import write_shards
+    from s23dr.synth import make_row
+
+    log.info("making the demo set (%d synthetic scenes) in %s", demo.scenes, folder)
+    rows = (make_row(demo.seed + i, variant=demo.variants[i % len(demo.variants)], image_size=demo.image_size)
+            for i in range(demo.scenes))
+    write_shards(rows, folder, shard_size=max(1, demo.scenes // 2))
+    marker.write_text(json.dumps({"scenes": demo.scenes, "seed": demo.seed}))
+    return folder
+
+
+def count_in_background(source: str) -> Callable[[], int | None]:
+    """Count the samples of a local source in a thread; the callable returns None until done."""
+    box: dict[str, int | None] = {"n": None}
+
+    def work() -> None:
+        try:
+            t0 = time.monotonic()
+            box["n"] = count_samples(source)
+            log.info("%d samples in %s (counted in %.1f s)", box["n"], source, time.monotonic() - t0)
+        except Exception as exc:
+            log.warning("could not count the samples of %s: %s", source, exc)
+
+    threading.Thread(target=work, name="count-samples", daemon=True).start()
+    return lambda: box["n"]
+
+
+def count_samples(source: str) -> int | None:
+    """Samples in the tar shards of a local source (keys as ``s23dr.data.read_shard`` groups them)."""
+    import tarfile
+
+    from s23dr.data import resolve
+
+    src = resolve(source)
+    if src.kind == "hub":
+        return None
+    n = 0
+    for shard in src.shards:
+        keys: set[str] = set()
+        with tarfile.open(shard, mode="r:*") as tar:
+            for info in tar:
+                folder, base = os.path.split(info.name)
+                if info.isfile() and "." in base and not base.startswith((".", "_")):
+                    keys.add(f"{folder}/{base.split('.', 1)[0]}")
+        n += len(keys)
+    return n
+
+
+# --------------------------------------------------------------------------- planning
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--data", help="source: shard folder/glob, competition folder or hub id (default: "
+                                  "competition data with params.json, else the synthetic demo)")
+    p.add_argument("--method", help="method name (default: pointnet / baseline-tuned / baseline, "
+                                    "whichever weights/ supports)")
+    p.add_argument("--fallback", default="baseline", help="cheaper method for failures and the time guard "
+                                                          "('none' to disable; default: baseline)")
+    p.add_argument("--output", type=Path, help="submission file (.parquet or .json)")
+    p.add_argument("--limit", type=int, help="predict only the first N samples")
+    p.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    p.add_argument("--time-limit", type=float, help="seconds for the whole run (default: params' time_limit)")
+    p.add_argument("--params", type=Path, help="params.json (default: ./params.json when present)")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    return p.parse_args(argv)
+
+
+def make_plan(args: argparse.Namespace) -> Plan:
+    """Decide mode, source, outputs and time limit from the flags and params.json."""
+    params_path = args.params or (Path("params.json") if Path("params.json").is_file() else None)
+    method = args.method or default_method()
+    fallback = None if (args.fallback or "").lower() in ("", "none") else args.fallback
+    workers = args.workers or cpu_count()
+    if params_path is not None:
+        params = Params.read(params_path)
+        log.info("competition mode: %s (competition %s, dataset %s, time limit %.0f s)",
+                 params_path, params.competition_id, params.dataset, params.time_limit)
+        source = args.data
+        if source is None:
+            folder = competition_data_dir()
+            if not fetch_test_data(params, folder):
+                raise SystemExit(1)
+            source = str(folder)
+        outputs = (args.output,) if args.output else tuple(Path(params.output_path) / n for n in params.submission_filenames)
+        limit_s = args.time_limit if args.time_limit is not None else params.time_limit
+        return Plan("competition", source, outputs, method, fallback, workers, limit_s, args.limit)
+    if args.data is not None:
+        return Plan("local", args.data, (args.output or Path("submission.parquet"),), method, fallback,
+                    workers, args.time_limit, args.limit)
+    folder = make_demo(Demo())
+    return Plan("demo", str(folder), (args.output or folder / "submission.parquet",), method, fallback,
+                workers, args.time_limit, args.limit)
+
+
+# --------------------------------------------------------------------------- running
+
+def run(plan: Plan):
+    """Stream the rows through the method into the submission file(s); returns the RunSummary."""
+    from itertools import islice
+
+    from s23dr.data import load
+    from s23dr.runner import predict_rows
+    from s23dr.submission import SubmissionWriter, convert
+
+    if plan.fallback == plan.method:
+        plan = Plan(**{**plan.__dict__, "fallback": None})
+    log.info("%s: %s -> %s with %s (fallback %s), %d workers, time limit %s",
+             plan.mode, plan.source, ", ".join(map(str, plan.outputs)), plan.method, plan.fallback,
+             plan.workers, f"{plan.time_limit:.0f} s" if plan.time_limit else "none")
+    rows = load(plan.source)
+    if plan.limit is not None:
+        rows = islice(rows, plan.limit)
+    counter = count_in_background(plan.source)
+    total = (lambda: min(plan.limit, counter() or plan.limit)) if plan.limit is not None else counter
+
+    primary = sorted(plan.outputs, key=lambda p: p.suffix.lower() == ".json")[0]
+    with SubmissionWriter(primary) as writer:
+        summary = predict_rows(
+            rows, plan.method, workers=plan.workers, time_limit=plan.time_limit, fallback=plan.fallback,
+            on_result=lambda r: writer.write_wireframe(r.order_id, r.wireframe), total=total, start=START,
+        )
+    for other in plan.outputs:
+        if other != primary:
+            convert(primary, other)
+    log.info("wrote %d rows to %s", writer.n_rows, ", ".join(map(str, plan.outputs)))
+    if summary.data_error:
+        log.error("the data stopped early (%s): the submission misses the samples after row %d",
+                  summary.data_error, summary.n)
+    return summary
+
+
+def check_methods(plan: Plan) -> Plan:
+    """Unknown method names: stop with the list locally; in the competition, carry on without them."""
+    from s23dr.methods import available
+
+    names = available()
+    unknown = [m for m in (plan.method, plan.fallback) if m is not None and m not in names]
+    if not unknown:
+        return plan
+    log.error("unknown method %s; available: %s", ", ".join(unknown), ", ".join(names) or "none")
+    if plan.mode != "competition":
+        raise SystemExit(2)
+    fallback = plan.fallback if plan.fallback in names else None
+    method = plan.method if plan.method in names else fallback or (names[0] if names else plan.method)
+    log.warning("carrying on with %s (fallback %s)", method, fallback)
+    return Plan(**{**plan.__dict__, "method": method, "fallback": fallback if fallback != method else None})
+
+
+def print_table(summary, method: str) -> None:
+    """The local score table (mean per-scene HSS, F1, IoU) when the data had GT."""
+    if not summary.n_scored:
+        return
+    used = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_method.items()))
+    print(f"{'method':<16} {'n':>5} {'HSS':>7} {'F1':>7} {'IoU':>7}  rows by method")
+    print(f"{method:<16} {summary.n_scored:>5} {summary.mean_hss:>7.4f} {summary.mean_f1:>7.4f} "
+          f"{summary.mean_iou:>7.4f}  {used}")
+
+
+def _terminate(signum: int, _frame: Any) -> None:
+    raise SystemExit(128 + signum)  # unwinds through the writer, which finalises the file
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(levelname).1s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        plan = check_methods(make_plan(args))
+        summary = run(plan)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    print_table(summary, plan.method)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

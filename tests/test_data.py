@@ -1,0 +1,389 @@
+"""Sources, shard round trips and dataset sharding of ``s23dr.data``."""
+from __future__ import annotations
+
+import functools
+import io
+import json
+import tarfile
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from rowfactory import tiny_row
+from s23dr import data
+from s23dr.data import DataError
+
+
+@functools.lru_cache(maxsize=None)
+def rows(n: int = 4) -> tuple[dict, ...]:
+    """``n`` tiny rows alternating 2025/2026, one with rasters at other sizes."""
+    out = []
+    for i in range(n):
+        variant = "2025" if i % 2 == 0 else "2026"
+        sizes = {"gestalt": (96, 72), "depth": (32, 24)} if i == 1 else None
+        out.append(tiny_row(variant, seed=i, n_points=80, raster_sizes=sizes))
+    return tuple(out)
+
+
+def assert_rows_equal(a: dict, b: dict) -> None:
+    """Same keys; images pixel for pixel (same mode and size); everything else equal."""
+    assert a.keys() == b.keys()
+    for k in a:
+        if k in data.IMAGE_FIELDS:
+            assert len(a[k]) == len(b[k])
+            for x, y in zip(a[k], b[k]):
+                assert isinstance(y, Image.Image)
+                assert (x.mode, x.size) == (y.mode, y.size), k
+                np.testing.assert_array_equal(np.array(x), np.array(y))
+        elif k in data.COLMAP_FIELDS:
+            assert type(b[k]) is bytes and a[k] == b[k]
+        elif _has_array(a[k]):  # generator rows may hold numpy arrays: canonical rows hold lists
+            assert not _has_array(b[k]), k
+            np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]), err_msg=k)
+        else:
+            assert a[k] == b[k], k
+
+
+def _has_array(value) -> bool:
+    return isinstance(value, np.ndarray) or (
+        isinstance(value, (list, tuple)) and any(isinstance(v, np.ndarray) for v in value))
+
+
+def write(tmp_path, rs, name="shards", shard_size=2, prefix="shard"):
+    return data.write_shards(rs, tmp_path / name, shard_size=shard_size, prefix=prefix)
+
+
+# --------------------------------------------------------------------------- round trip
+
+def test_round_trip_is_lossless(tmp_path):
+    paths = write(tmp_path, rows())
+    assert [p.name for p in paths] == ["shard-00000.tar", "shard-00001.tar"]
+    back = list(data.iter_rows(tmp_path / "shards"))
+    assert len(back) == 4
+    for a, b in zip(rows(), back):
+        assert_rows_equal(a, b)
+    depth = back[0]["depth"][0]
+    assert depth.mode == "I;16" and np.array(depth).dtype == np.uint16
+    # K/R/t are float32 values, exactly
+    for k in ("K", "R", "t"):
+        arr = np.asarray(back[1][k], dtype=np.float64)
+        np.testing.assert_array_equal(arr, arr.astype(np.float32))
+    assert back[1]["pose_only_in_colmap"] == rows()[1]["pose_only_in_colmap"]
+    assert back[1]["gestalt"][0].size == (96, 72)
+
+
+def test_float64_cameras_are_stored_as_float32(tmp_path):
+    row = dict(rows()[0], K=[np.asarray(k, np.float64) + 1e-9 for k in rows()[0]["K"]])
+    write(tmp_path, [row])
+    back = next(data.iter_rows(tmp_path / "shards"))
+    assert back["K"] == [np.asarray(k, np.float32).tolist() for k in row["K"]]
+
+
+def test_member_layout(tmp_path):
+    (path,) = write(tmp_path, rows()[:2])
+    with tarfile.open(path) as tar:
+        infos = tar.getmembers()
+    names = [i.name for i in infos]
+    oid0, oid1 = rows()[0]["order_id"], rows()[1]["order_id"]
+    assert f"{oid0}.meta.json" in names and f"{oid0}.colmap_binary.zip" in names
+    assert f"{oid1}.colmap.zip" in names and f"{oid1}.depth.02.png" in names
+    assert {f"{oid0}.{m}.{i:02d}.png" for m in ("gestalt", "ade", "depth") for i in range(3)} <= set(names)
+    assert all(i.mtime == 0 and i.uid == 0 and i.gid == 0 and i.mode == 0o444 for i in infos)
+    with tarfile.open(path) as tar:
+        meta = json.loads(tar.extractfile(f"{oid1}.meta.json").read())
+    assert meta["order_id"] == oid1 and meta["_images"] == {"gestalt": 3, "ade": 3, "depth": 3}
+
+
+def test_shard_bytes_are_deterministic(tmp_path):
+    a = write(tmp_path, rows(), name="a")
+    b = write(tmp_path, rows(), name="b")
+    assert [p.read_bytes() for p in a] == [p.read_bytes() for p in b]
+    changed = [dict(r) for r in rows()]
+    changed[0]["wf_edges"] = changed[0]["wf_edges"][:-1]
+    c = write(tmp_path, changed, name="c")
+    assert a[0].read_bytes() != c[0].read_bytes() and a[1].read_bytes() == c[1].read_bytes()
+
+
+def test_unsafe_order_id_and_duplicates(tmp_path):
+    row = dict(rows()[0], order_id="a/b.c d")
+    write(tmp_path, [row], name="u")
+    assert next(data.iter_rows(tmp_path / "u"))["order_id"] == "a/b.c d"
+    with pytest.raises(DataError, match="duplicate order_id"):
+        write(tmp_path, [rows()[0], rows()[0]], name="dup")
+    assert not list((tmp_path / "dup").glob("*.part"))
+
+
+def test_zero_view_row_round_trips(tmp_path):
+    row = dict(rows()[0])
+    for k in ("image_ids", "gestalt", "ade", "depth", "K", "R", "t"):
+        row[k] = []
+    write(tmp_path, [row])
+    assert_rows_equal(row, next(data.iter_rows(tmp_path / "shards")))
+
+
+# --------------------------------------------------------------------------- sources
+
+def test_local_folder_glob_and_file(tmp_path):
+    write(tmp_path, rows(), shard_size=1)
+    ids = [r["order_id"] for r in rows()]
+    folder = tmp_path / "shards"
+    assert [r["order_id"] for r in data.iter_rows(folder)] == ids
+    assert [r["order_id"] for r in data.iter_rows(str(folder / "shard-0000[13].tar"))] == [ids[1], ids[3]]
+    assert [r["order_id"] for r in data.iter_rows(folder / "shard-00002.tar")] == [ids[2]]
+    assert data.resolve(folder).kind == "local"
+    assert len(data.list_shards(folder)) == 4
+
+
+def test_competition_layout(tmp_path):
+    root = tmp_path / "data"
+    rs = [tiny_row("2026", seed=10 + i, n_points=60, order_id=f"scene{i}") for i in range(5)]
+    data.write_shards(rs[:2], root / "private", shard_size=1, prefix="test")
+    data.write_shards(rs[2:], root / "public", shard_size=1, prefix="test")
+    (root / "hoho26_test.py").write_text("# a loading script: ignored\n")
+    (root / "README.md").write_text("readme\n")
+    src = data.resolve(root)
+    assert src.kind == "competition"
+    rel = [str(p.relative_to(root)) for p in src.shards]
+    assert rel == ["public/test-00000.tar", "public/test-00001.tar", "public/test-00002.tar",
+                   "private/test-00000.tar", "private/test-00001.tar"]
+    got = [r["order_id"] for r in data.load(root)]
+    assert got == ["scene2", "scene3", "scene4", "scene0", "scene1"]
+
+
+def test_natural_shard_order_and_split_filter(tmp_path):
+    for i, r in zip((10, 2), rows()[:2]):
+        data.write_shards([r], tmp_path / "train", prefix=f"part{i}")
+    data.write_shards([rows()[2]], tmp_path / "validation")
+    shards = data.list_shards(tmp_path)
+    assert [p.name for p in shards[:2]] == ["part2-00000.tar", "part10-00000.tar"]
+    assert [p.parent.name for p in data.list_shards(tmp_path, split="validation")] == ["validation"]
+    with pytest.raises(DataError, match="split 'test'"):
+        data.list_shards(tmp_path, split="test")
+
+
+@pytest.mark.parametrize("source,message", [
+    ("empty", "no .tar shards under"),
+    ("nonexistent/sub/dir", "does not exist"),
+    ("/nonexistent", "does not exist"),
+    ("justaname", "does not exist"),
+    ("glob/*.tar", "no .tar shards match"),
+])
+def test_clear_error_for_empty_or_missing_source(tmp_path, monkeypatch, source, message):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "notes.txt").write_text("no shards")
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(DataError, match=message):
+        data.load(source)
+    with pytest.raises(DataError, match=message):
+        data.iter_rows(source)  # raises at once, not on the first row
+    with pytest.raises(DataError, match=message):
+        data.list_shards(source)
+
+
+def test_row_at(tmp_path):
+    write(tmp_path, rows(), shard_size=3)
+    assert_rows_equal(rows()[3], data.row_at(tmp_path / "shards", 3))
+    with pytest.raises(DataError, match="has no row 4"):
+        data.row_at(tmp_path / "shards", 4)
+
+
+# --------------------------------------------------------------------------- datasets
+
+def test_load_yields_canonical_rows(tmp_path):
+    write(tmp_path, rows())
+    ds = data.load(tmp_path / "shards")
+    assert ds.n_shards == 2
+    back = list(ds)
+    for a, b in zip(rows(), back):
+        assert_rows_equal(a, b)
+    assert isinstance(back[0]["K"][0][0][0], float)
+
+
+def test_split_dataset_by_node_is_disjoint_and_complete(tmp_path):
+    from datasets.distributed import split_dataset_by_node
+
+    rs = [tiny_row("2025", seed=20 + i, n_points=40, n_views=2, order_id=f"s{i}") for i in range(8)]
+    data.write_shards(rs, tmp_path / "sh", shard_size=2)  # 4 shards
+    ds = data.load(tmp_path / "sh")
+    assert ds.n_shards == 4
+    parts = [[r["order_id"] for r in split_dataset_by_node(ds, rank, 2)] for rank in range(2)]
+    assert all(len(p) == 4 for p in parts)
+    assert not set(parts[0]) & set(parts[1])
+    assert sorted(parts[0] + parts[1]) == sorted(r["order_id"] for r in rs)
+
+
+def _hub_features():
+    import datasets as hf
+
+    floats = hf.List(hf.List(hf.Value("float32")))
+    return hf.Features({
+        "order_id": hf.Value("string"), "image_ids": hf.List(hf.Value("string")),
+        "gestalt": hf.List(hf.Image()), "ade": hf.List(hf.Image()), "depth": hf.List(hf.Image()),
+        "K": hf.List(floats), "R": hf.List(floats), "t": hf.List(floats),
+        "wf_vertices": floats, "wf_edges": hf.List(hf.List(hf.Value("int64"))),
+        "wf_classifications": hf.List(hf.Value("int64")), "colmap_binary": hf.Value("binary"),
+    })
+
+
+def test_hub_id_uses_streaming_load_dataset(monkeypatch):
+    """A hub id goes to ``datasets.load_dataset(id, split=..., streaming=True)`` (no network here)."""
+    import datasets
+
+    raw = rows()[0]
+    calls = []
+
+    def fake_load_dataset(path, split=None, streaming=False, **kw):
+        calls.append((path, split, streaming, kw))
+        ds = datasets.IterableDataset.from_generator(lambda: iter([raw]), features=_hub_features())
+        return ds if split else datasets.IterableDatasetDict({"train": ds, "validation": ds})
+
+    monkeypatch.setattr(datasets, "load_dataset", fake_load_dataset)
+    assert data.resolve("usm3d/hoho25k").kind == "hub"
+    (row,) = list(data.load("usm3d/hoho25k", split="validation"))
+    assert calls == [("usm3d/hoho25k", "validation", True, {})]
+    assert_rows_equal(raw, row)
+    assert len(list(data.iter_rows("usm3d/hoho25k"))) == 2  # no split: every split
+    assert calls[-1][1:3] == (None, True)
+    with pytest.raises(DataError, match="hub dataset id"):
+        data.list_shards("usm3d/hoho25k")
+
+
+def test_hub_id_without_streaming_downloads_then_iterates(monkeypatch):
+    import datasets
+
+    raw = rows()[0]
+    calls = []
+
+    def fake_load_dataset(path, split=None, streaming=False, **kw):
+        calls.append(streaming)
+        return datasets.Dataset.from_list([raw], features=_hub_features())
+
+    monkeypatch.setattr(datasets, "load_dataset", fake_load_dataset)
+    ds = data.load("usm3d/hoho25k", split="train", streaming=False)
+    assert isinstance(ds, datasets.IterableDataset) and calls == [False]
+    assert_rows_equal(raw, next(iter(ds)))
+
+
+def test_hub_webdataset_builder_rows(monkeypatch):
+    """A hub repo read by datasets' webdataset builder: one column per member suffix."""
+    import datasets as hf
+
+    raw = rows()[0]
+    floats = hf.List(hf.List(hf.Value("float32")))
+    meta_keys = ("order_id", "image_ids", "K", "R", "t")
+    feats = {"__key__": hf.Value("string"), "__url__": hf.Value("string"),
+             "json": {"order_id": hf.Value("string"), "image_ids": hf.List(hf.Value("string")),
+                      "K": hf.List(floats), "R": hf.List(floats), "t": hf.List(floats)},
+             "colmap_binary.zip": hf.Value("binary")}
+    wds_row = {"__key__": "train/" + raw["order_id"], "__url__": "hf://datasets/x/train-0.tar",
+               "json": {k: raw[k] for k in meta_keys}, "colmap_binary.zip": raw["colmap_binary"]}
+    for m in data.IMAGE_FIELDS:
+        for i, img in enumerate(raw[m]):
+            feats[f"{m}.{i}.png"] = hf.Image()
+            wds_row[f"{m}.{i}.png"] = img
+
+    def fake_load_dataset(path, split=None, streaming=False, **kw):
+        return hf.IterableDataset.from_generator(lambda: iter([wds_row]), features=hf.Features(feats))
+
+    monkeypatch.setattr(hf, "load_dataset", fake_load_dataset)
+    (row,) = list(data.load("usm3d/hoho25k", split="train"))
+    expected = {k: raw[k] for k in meta_keys + ("colmap_binary",) + data.IMAGE_FIELDS}
+    assert_rows_equal(expected, row)
+
+
+def test_hub_rows_are_normalised():
+    """Undecoded images ({"bytes": ...}), numpy arrays and bytearrays become canonical."""
+    raw = rows()[0]
+    buf = io.BytesIO()
+    raw["gestalt"][0].save(buf, format="PNG")
+    hub_row = dict(raw, gestalt=[{"bytes": buf.getvalue(), "path": None}] + raw["gestalt"][1:],
+                   K=[np.asarray(k, np.float32) for k in raw["K"]], R=np.asarray(raw["R"], np.float32),
+                   colmap_binary=bytearray(raw["colmap_binary"]))
+    row = data.canonical_row(hub_row)
+    assert_rows_equal(raw, row)
+    assert type(row["K"][0]) is list and type(row["R"]) is list
+
+
+def test_hub_webdataset_style_rows_are_mapped():
+    raw = rows()[0]
+    wds_row = {"__key__": raw["order_id"], "__url__": "hf://x/train-0000.tar",
+               "json": {k: raw[k] for k in ("order_id", "image_ids", "K", "R", "t", "wf_vertices", "wf_edges",
+                                           "wf_classifications")},
+               "colmap_binary.zip": raw["colmap_binary"]}
+    for m in data.IMAGE_FIELDS:
+        for i, img in enumerate(raw[m]):
+            wds_row[f"{m}.{i}.png"] = img
+    assert_rows_equal(raw, data.canonical_row(wds_row))
+
+
+# --------------------------------------------------------------------------- foreign tars
+
+def _tar(path, members: dict[str, bytes]) -> None:
+    with tarfile.open(path, "w") as tar:
+        for name, blob in members.items():
+            info = tarfile.TarInfo(name)
+            info.size = len(blob)
+            tar.addfile(info, io.BytesIO(blob))
+
+
+def _png(img: Image.Image) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def test_foreign_layout_is_mapped(tmp_path):
+    raw = rows()[1]
+    key = "train/000042"
+    members = {f"{key}.json": json.dumps({k: raw[k] for k in ("order_id", "image_ids", "R", "t",
+                                                                "pose_only_in_colmap")}).encode(),
+               f"{key}.colmap.zip": raw["colmap"]}
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(raw["K"], np.float32))
+    members[f"{key}.K.npy"] = buf.getvalue()
+    for m, alias in (("gestalt", "gestalt"), ("ade", "ade20k"), ("depth", "depth")):
+        for i, img in enumerate(raw[m]):
+            members[f"{key}.{alias}_{i}.png"] = _png(img)
+    _tar(tmp_path / "foreign.tar", members)
+    (row,) = list(data.iter_rows(tmp_path / "foreign.tar"))
+    expected = {k: raw[k] for k in ("order_id", "image_ids", "K", "R", "t", "pose_only_in_colmap",
+                                    "colmap", "gestalt", "ade", "depth")}
+    assert_rows_equal(expected, row)
+
+
+@pytest.mark.parametrize("members,message", [
+    ({"k1.meta.json": b"{}", "k1.gestalt.00.webm": b"xx"}, "cannot map member k1.gestalt.00.webm"),
+    ({"k1.meta.json": b"{}", "k1.gestalt.00.png": b"not a png"}, "cannot decode member k1.gestalt.00.png"),
+    ({"k1.gestalt.00.png": "PNG", "k1.gestalt.02.png": "PNG"}, "field 'gestalt' lacks views [1]"),
+    ({"k1.meta.json": b'{"_images": {"ade": 2}}', "k1.ade.00.png": "PNG"}, "2 'ade' images expected, 1 found"),
+    ({"k1.meta.json": b'{"order_id": "x"}', "k1.order_id.txt": b"y"}, "repeats field 'order_id'"),
+])
+def test_unmappable_members_name_the_member(tmp_path, members, message):
+    png = _png(Image.new("RGB", (4, 3)))
+    _tar(tmp_path / "bad.tar", {k: png if v == "PNG" else v for k, v in members.items()})
+    with pytest.raises(DataError) as err:
+        list(data.iter_rows(tmp_path / "bad.tar"))
+    assert message in str(err.value) and "bad.tar" in str(err.value)
+
+
+# --------------------------------------------------------------------------- real generator
+
+def test_make_row_round_trip(tmp_path, synth_row):
+    """Rows of the real generator survive the shard round trip, and their Scenes are equal."""
+    from s23dr.sample import Scene
+
+    try:
+        rs = [synth_row(0, "2025", (128, 96)), synth_row(1, "2026", (128, 96))]
+    except ImportError as exc:  # the generator is written concurrently
+        pytest.skip(f"s23dr.synth.make_row not usable yet: {exc}")
+    write(tmp_path, rs)
+    back = list(data.load(tmp_path / "shards"))
+    for a, b in zip(rs, back):
+        assert_rows_equal(a, b)
+        sa, sb = Scene.from_row(a), Scene.from_row(b)
+        assert len(sa.views) == len(sb.views) and len(sa.points) == len(sb.points)
+        for va, vb in zip(sa.views, sb.views):
+            np.testing.assert_array_equal(va.depth, vb.depth)
+            np.testing.assert_array_equal(va.gestalt, vb.gestalt)
+            assert (va.bpo is None) == (vb.bpo is None)

@@ -1,0 +1,370 @@
+"""Tests of ``s23dr.metric`` against the official ``hoho2025.metric_helper.hss`` (the oracle).
+
+Generated cases (fixed seeds) cover typical roof scenes, random scenes, empty sides,
+duplicate vertices and edges, zero-length edges, out-of-range and negative indices, disjoint
+scenes, collinear overlapping edges, axis-aligned edges, identical scenes and scenes with 60+
+edges.  Known values are checked by hand without the oracle.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from s23dr.metric import HSSResult, aggregate, corner_f1, edge_iou, hss, score_scenes
+
+TOL = 1e-4
+
+Case = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # pred_v, pred_e, gt_v, gt_e
+
+
+# ----------------------------------------------------------------------------- generators
+
+
+def _roof_block(rng: np.random.Generator, box: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
+    """One gable or hip roof: 4 eave corners and a 2-vertex ridge, 9 edges."""
+    w, d = rng.uniform(4, 12), rng.uniform(4, 9)
+    x0, z0 = rng.uniform(0, box - w), rng.uniform(0, box - d)
+    he = rng.uniform(2.5, 6.0)
+    hr = he + rng.uniform(1.5, 4.0)
+    inset = min(w, d) / 2 if rng.random() < 0.5 else 0.0
+    v = np.array(
+        [[x0, he, z0], [x0 + w, he, z0], [x0 + w, he, z0 + d], [x0, he, z0 + d],
+         [x0 + inset, hr, z0 + d / 2], [x0 + w - inset, hr, z0 + d / 2]]
+    )
+    if rng.random() < 0.5:  # rotate 90 degrees in plan about the block centre
+        c = v[:, [0, 2]].mean(axis=0)
+        v[:, [0, 2]] = (v[:, [2, 0]] - c[::-1]) * [1, -1] + c
+    e = np.array([(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (0, 4), (3, 4), (1, 5), (2, 5)])
+    return v, e
+
+
+def roof_scene(rng: np.random.Generator, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
+    """A roof-like wireframe of ``n_blocks`` (possibly intersecting) blocks in a 20 m box."""
+    vs, es = [], []
+    for _ in range(n_blocks):
+        v, e = _roof_block(rng)
+        es.append(e + sum(len(x) for x in vs))
+        vs.append(v)
+    v = np.concatenate(vs)
+    return v + rng.normal(0, 0.02, v.shape), np.concatenate(es)
+
+
+def predict(rng: np.random.Generator, v: np.ndarray, e: np.ndarray, noise: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """A plausible prediction: noisy vertices, dropped edges, a few spurious edges."""
+    pv = v + rng.normal(0, noise, v.shape)
+    pe = e[rng.random(len(e)) > 0.15]
+    extra = rng.integers(0, len(v), size=(int(rng.integers(0, 6)), 2))
+    return pv, np.concatenate([pe, extra]).reshape(-1, 2)
+
+
+def random_scene(rng: np.random.Generator, nv: int, ne: int, box: float = 6.0) -> tuple[np.ndarray, np.ndarray]:
+    v = rng.uniform(0, box, size=(nv, 3))
+    return v, rng.integers(0, nv, size=(ne, 2))
+
+
+def _cases_roof(rng: np.random.Generator) -> list[Case]:
+    out = []
+    for i in range(24):
+        gv, ge = roof_scene(rng, 3 + i % 4)
+        pv, pe = predict(rng, gv, ge, noise=rng.uniform(0.05, 0.4))
+        out.append((pv, pe, gv, ge))
+    return out
+
+
+def _cases_large(rng: np.random.Generator) -> list[Case]:
+    out = []
+    for _ in range(4):
+        gv, ge = roof_scene(rng, 7)  # 63 edges
+        pv, pe = predict(rng, gv, ge)
+        out.append((pv, np.concatenate([pe, rng.integers(0, len(gv), (8, 2))]), gv, ge))
+    gv, ge = random_scene(rng, 40, 64, box=15.0)
+    out.append((gv + rng.normal(0, 0.3, gv.shape), ge, gv, ge))
+    return out
+
+
+def _cases_random(rng: np.random.Generator) -> list[Case]:
+    out = []
+    for i in range(90):
+        nv, ne = int(rng.integers(2, 12)), int(rng.integers(1, 12))
+        gv, ge = random_scene(rng, nv, ne, box=rng.uniform(2, 8))
+        if i % 3 == 0:  # a noisy copy
+            pv, pe = gv + rng.normal(0, 0.3, gv.shape), ge.copy()
+        else:
+            pv, pe = random_scene(rng, int(rng.integers(2, 12)), int(rng.integers(1, 12)), box=rng.uniform(2, 8))
+        out.append((pv, pe, gv, ge))
+    return out
+
+
+def _cases_empty(rng: np.random.Generator) -> list[Case]:
+    gv, ge = roof_scene(rng, 2)
+    pv, pe = predict(rng, gv, ge)
+    z3, z2 = np.zeros((0, 3)), np.zeros((0, 2), dtype=int)
+    origin = (np.zeros((2, 3)), np.array([[0, 1]]))  # the official "empty solution"
+    return [
+        (z3, z2, gv, ge), (pv, pe, z3, z2), (z3, z2, z3, z2), (pv, z2, gv, ge), (pv, pe, gv, z2),
+        (z3, pe, gv, ge), (pv, pe, z3, ge), (*origin, gv, ge), (gv, ge, *origin), (*origin, *origin),
+        (pv, np.array([[0, 0], [1, 1]]), gv, ge),  # only zero-length edges
+        (pv, np.array([[len(pv), 0], [0, len(pv) + 3]]), gv, ge),  # only out-of-range edges
+        (pv[:1], pe[:0], gv, ge), (pv[:1], np.array([[0, 0]]), gv[:1], np.array([[0, 0]])),
+    ]
+
+
+def _cases_duplicates(rng: np.random.Generator) -> list[Case]:
+    out = []
+    for i in range(30):
+        gv, ge = roof_scene(rng, 1 + i % 2)
+        pv, pe = predict(rng, gv, ge, noise=0.1)
+        dup = rng.integers(0, len(pv), size=4)
+        pv = np.concatenate([pv, pv[dup]])  # duplicate vertices (exact copies)
+        rev = pe[rng.integers(0, len(pe), size=3)][:, ::-1]
+        again = pe[rng.integers(0, len(pe), size=3)]
+        pe = np.concatenate([pe, rev, again, np.stack([dup, len(gv) + np.arange(4)], 1)])  # reversed/duplicate/zero-length
+        if i % 3 == 0:
+            gv = np.concatenate([gv, gv[:2]])
+            ge = np.concatenate([ge, ge[:2], [[0, len(gv) - 2]]])
+        out.append((pv, pe, gv, ge))
+    return out
+
+
+def _cases_indices(rng: np.random.Generator) -> list[Case]:
+    out = []
+    for i in range(30):
+        gv, ge = roof_scene(rng, 1 + i % 2)
+        pv, pe = predict(rng, gv, ge, noise=0.15)
+        n = len(pv)
+        bad = np.array([[n, 0], [0, n + 5], [n + 1, -n - 7], [-1, 2], [-n, 3], [1, -2], [-3, -4]])
+        pe = np.concatenate([pe, bad[rng.permutation(len(bad))[: 3 + i % 4]]])
+        if i % 2:
+            ge = np.concatenate([ge, [[-1, 0], [len(gv), 1]]])
+        if i % 5 == 0:
+            pe = pe.astype(float) + 0.4  # float indices are truncated like the official
+        out.append((pv, pe, gv, ge))
+    return out
+
+
+def _cases_zero_length(rng: np.random.Generator) -> list[Case]:
+    out = []
+    for i in range(20):
+        gv, ge = random_scene(rng, 6, 6, box=4.0)
+        pv = gv + rng.normal(0, 0.2, gv.shape)
+        pv[1] = pv[0] + [5e-7, 0, 0]  # below the 1e-6 threshold: skipped
+        pv[3] = pv[2] + rng.normal(0, 1e-3, 3)  # a millimetre edge: kept
+        pe = np.concatenate([ge, [[0, 1], [2, 3], [4, 4], [5, 5]]])
+        out.append((pv, pe, gv, ge))
+    return out
+
+
+def _cases_disjoint(rng: np.random.Generator) -> list[Case]:
+    out = []
+    for i in range(15):
+        gv, ge = roof_scene(rng, 2)
+        pv, pe = predict(rng, gv, ge)
+        if i % 3 == 0:
+            pv = pv + [50.0, 0, 0]  # bounding boxes apart: the early exit
+        elif i % 3 == 1:
+            pv = pv + [0, 0.0, 0] + rng.choice([-1, 1]) * np.array([0, 3.0, 0])  # shifted in height
+        else:  # interleaved parallel edges 2 m apart, overlapping boxes
+            pv = np.array([[x, 0, 0] for x in (0.0, 10.0)] + [[x, 0, 4.0] for x in (0.0, 10.0)])
+            pe = np.array([[0, 1], [2, 3]])
+            gv = pv + [0, 0, 2.0]
+            ge = np.array([[0, 1], [2, 3]])
+        out.append((pv, pe, gv, ge))
+    return out
+
+
+def _cases_collinear(rng: np.random.Generator) -> list[Case]:
+    out = []
+    for i in range(30):
+        p0 = rng.uniform(-5, 5, 3)
+        d = rng.normal(size=3)
+        if i % 4 == 0:
+            d = np.eye(3)[i % 3]  # axis aligned
+        d /= np.linalg.norm(d)
+        ts = np.sort(rng.uniform(0, 10, 8))
+        gv = p0 + ts[:, None] * d
+        ge = np.array([[0, 3], [2, 5], [4, 7], [6, 1]])  # overlapping segments of one line
+        tp = np.sort(rng.uniform(0, 10, 6))
+        pv = p0 + tp[:, None] * d
+        pe = np.array([[0, 2], [1, 4], [5, 3], [0, 5]])
+        if i % 3 == 1:
+            pv = pv + rng.normal(0, 0.05, 3)  # a parallel line slightly off
+        if i % 5 == 2:  # abutting collinear edges sharing end points
+            pv, pe = gv.copy(), np.array([[k, k + 1] for k in range(7)])
+        out.append((pv, pe, gv, ge))
+    return out
+
+
+def _cases_axis_and_frames(rng: np.random.Generator) -> list[Case]:
+    """Edges along the axes, at |dx| == |dy| (the frame switch) and meeting at shared joints."""
+    out = []
+    dirs = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, -1, 0], [1, 1, 1], [1, 1, -2], [0, 1, 1], [2, 1, 0]])
+    for i in range(25):
+        c = rng.uniform(0, 5, 3)
+        ds = dirs[rng.permutation(len(dirs))[:5]] * rng.uniform(1, 4, (5, 1))
+        gv = np.concatenate([c[None], c + ds, c - ds[:2]])
+        ge = np.array([[0, k] for k in range(1, len(gv))])  # a star: all edges share vertex 0
+        pv = gv + (rng.normal(0, 0.2, gv.shape) if i % 2 else 0.0)
+        pe = ge[rng.permutation(len(ge))[: 4 + i % 3]]
+        if i % 4 == 3:
+            pe = pe[:, ::-1]
+        out.append((pv, pe, gv, ge))
+    return out
+
+
+def _cases_identical(rng: np.random.Generator) -> list[Case]:
+    out = []
+    for i in range(10):
+        gv, ge = roof_scene(rng, 1 + i % 3) if i % 2 else random_scene(rng, 8, 10, box=5.0)
+        out.append((gv.copy(), ge.copy(), gv, ge))
+    return out
+
+
+CATEGORIES: dict[str, Callable[[np.random.Generator], list[Case]]] = {
+    "roof": _cases_roof,
+    "large": _cases_large,
+    "random": _cases_random,
+    "empty": _cases_empty,
+    "duplicates": _cases_duplicates,
+    "indices": _cases_indices,
+    "zero_length": _cases_zero_length,
+    "disjoint": _cases_disjoint,
+    "collinear": _cases_collinear,
+    "axis_frames": _cases_axis_and_frames,
+    "identical": _cases_identical,
+}
+
+
+def make_cases(category: str) -> list[Case]:
+    seed = 1000 + list(CATEGORIES).index(category)
+    return CATEGORIES[category](np.random.default_rng(seed))
+
+
+def _official(*case):
+    oracle = pytest.importorskip("hoho2025.metric_helper")
+    try:
+        r = oracle.hss(*case)
+        return float(r.hss), float(r.f1), float(r.iou)
+    except IndexError:
+        return IndexError
+
+
+def _ours(*case, engine: str = "exact"):
+    try:
+        r = hss(*case, engine=engine)
+        return r.hss, r.f1, r.iou
+    except IndexError:
+        return IndexError
+
+
+# ----------------------------------------------------------------------------- oracle tests
+
+
+def test_case_count() -> None:
+    assert sum(len(make_cases(c)) for c in CATEGORIES) >= 300
+
+
+@pytest.mark.parametrize("category", list(CATEGORIES))
+def test_matches_official(category: str) -> None:
+    pytest.importorskip("hoho2025.metric_helper")
+    worst, t_off, t_ours = 0.0, 0.0, 0.0
+    for idx, case in enumerate(make_cases(category)):
+        t0 = time.perf_counter()
+        expect = _official(*case)
+        t1 = time.perf_counter()
+        got = _ours(*case)
+        t_ours += time.perf_counter() - t1
+        t_off += t1 - t0
+        if expect is IndexError or got is IndexError:
+            assert got is expect, f"{category}[{idx}]: official {expect}, ours {got}"
+            continue
+        diff = float(np.max(np.abs(np.subtract(got, expect))))
+        worst = max(worst, diff)
+        assert diff <= TOL, f"{category}[{idx}]: ours {got} vs official {expect}"
+    print(f"{category}: max |diff| {worst:.2e}, official {t_off:.2f} s, ours {t_ours:.2f} s")
+
+
+def test_manifold_engine_matches_official() -> None:
+    pytest.importorskip("hoho2025.metric_helper")
+    cases = make_cases("roof")[:4] + make_cases("collinear")[:6] + make_cases("duplicates")[:4]
+    for idx, case in enumerate(cases):
+        expect, got = _official(*case), _ours(*case, engine="manifold")
+        assert np.max(np.abs(np.subtract(got, expect))) <= TOL, f"case {idx}: {got} vs {expect}"
+
+
+def test_torch_and_list_inputs() -> None:
+    torch = pytest.importorskip("torch")
+    pv, pe, gv, ge = make_cases("roof")[0]
+    ref = hss(pv, pe, gv, ge)
+    as_torch = hss(torch.tensor(pv), torch.tensor(pe), torch.tensor(gv, dtype=torch.float32), torch.tensor(ge))
+    as_list = hss(pv.tolist(), pe.tolist(), gv.tolist(), ge.tolist())
+    assert np.allclose(as_list, ref, atol=1e-12)
+    assert np.allclose(as_torch, ref, atol=1e-5)
+
+
+# ----------------------------------------------------------------------------- known values
+
+
+def _edge(a, b) -> tuple[np.ndarray, np.ndarray]:
+    return np.array([a, b], dtype=float), np.array([[0, 1]])
+
+
+def test_identical_single_edge() -> None:
+    v, e = _edge([0, 0, 0], [3, 1, 2])
+    assert hss(v, e, v, e) == pytest.approx((1.0, 1.0, 1.0), abs=1e-9)
+
+
+def test_parallel_edge_two_metres_away() -> None:
+    v, e = _edge([0, 0, 0], [4, 0, 0])
+    r = hss(v + [0, 0, 2.0], e, v, e)
+    assert r.iou == 0.0 and r.f1 == 0.0 and r.hss == 0.0
+
+
+def test_half_collinear_edge() -> None:
+    """Same line, same frame, half the length: IoU is exactly 1/2; one of 2 vertices matches."""
+    gv, ge = _edge([0, 0, 0], [4, 0, 0])
+    pv, pe = _edge([0, 0, 0], [2, 0, 0])
+    r = hss(pv, pe, gv, ge)
+    assert r.iou == pytest.approx(0.5, abs=1e-6)
+    assert r.f1 == pytest.approx(0.5)
+    assert r.hss == pytest.approx(0.5, abs=1e-6)
+
+
+def test_empty_prediction() -> None:
+    gv, ge = _edge([0, 0, 0], [4, 0, 0])
+    assert hss(np.zeros((0, 3)), np.zeros((0, 2), dtype=int), gv, ge) == (0.0, 0.0, 0.0)
+    assert hss(gv, np.zeros((0, 2), dtype=int), gv, ge) == (0.0, 1.0, 0.0)
+
+
+def test_negative_indices_wrap_and_too_negative_raises() -> None:
+    gv, ge = _edge([0, 0, 0], [4, 0, 0])
+    assert edge_iou(gv, [[-2, -1]], gv, ge) == pytest.approx(1.0)
+    assert edge_iou(gv, [[0, 5]], gv, ge) == 0.0  # out of range: skipped, nothing left
+    with pytest.raises(IndexError):
+        edge_iou(gv, [[-3, 0]], gv, ge)
+
+
+def test_corner_f1_hungarian_then_threshold() -> None:
+    """The min-sum matching (0 + 0.6) beats the one with two pairs within 0.5 (0.45 + 0.45)."""
+    gt = np.array([[0.0, 0, 0], [0.45, 0, 0]])
+    pred = np.array([[0.0, 0, 0], [0.05, np.sqrt(0.2), 0]])
+    assert corner_f1(pred, gt, 0.5) == pytest.approx(0.5)
+    assert corner_f1(pred[:1], gt, 0.5) == pytest.approx(2 * 1 * 0.5 / 1.5)
+
+
+def test_aggregate_and_score_scenes() -> None:
+    results = [HSSResult(0.2, 0.4, 0.1), HSSResult(0.6, 0.8, 0.5), HSSResult(0.0, 0.0, 0.0), HSSResult(1.0, 1.0, 1.0)]
+    agg = aggregate(results)
+    hs = np.array([0.2, 0.6, 0.0, 1.0])
+    assert agg["n"] == 4
+    assert agg["hss"] == pytest.approx(hs.mean())
+    assert agg["f1"] == pytest.approx(0.55) and agg["iou"] == pytest.approx(0.4)
+    for q in (5, 25, 50, 75, 95):
+        assert agg[f"q{q}"] == pytest.approx(np.quantile(hs, q / 100))
+    assert aggregate([])["n"] == 0
+    v, e = _edge([0, 0, 0], [3, 0, 0])
+    per_scene, summary = score_scenes([(v, e), (v + 5, e)], [(v, e), (v, e)])
+    assert [r.hss for r in per_scene] == pytest.approx([1.0, 0.0])
+    assert summary["hss"] == pytest.approx(0.5)
