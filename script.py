@@ -181,7 +181,8 @@ def count_in_background(source: str) -> Callable[[], int | None]:
         try:
             t0 = time.monotonic()
             box["n"] = count_samples(source)
-            log.info("%d samples in %s (counted in %.1f s)", box["n"], source, time.monotonic() - t0)
+            if box["n"] is not None:
+                log.info("%d samples in %s (counted in %.1f s)", box["n"], source, time.monotonic() - t0)
         except Exception as exc:
             log.warning("could not count the samples of %s: %s", source, exc)
 
@@ -190,24 +191,12 @@ def count_in_background(source: str) -> Callable[[], int | None]:
 
 
 def count_samples(source: str) -> int | None:
-    """Samples in the tar shards of a local source (keys as ``s23dr.data.read_shard`` groups them)."""
-    import tarfile
+    """Samples of a local source (``s23dr.data.count``, tar headers only); None for a hub id."""
+    from s23dr.data import count, resolve
 
-    from s23dr.data import resolve
-
-    src = resolve(source)
-    if src.kind == "hub":
+    if resolve(source).kind == "hub":
         return None
-    n = 0
-    for shard in src.shards:
-        keys: set[str] = set()
-        with tarfile.open(shard, mode="r:*") as tar:
-            for info in tar:
-                folder, base = os.path.split(info.name)
-                if info.isfile() and "." in base and not base.startswith((".", "_")):
-                    keys.add(f"{folder}/{base.split('.', 1)[0]}")
-        n += len(keys)
-    return n
+    return count(source)
 
 
 # --------------------------------------------------------------------------- planning
@@ -273,7 +262,11 @@ def run(plan: Plan):
     log.info("%s: %s -> %s with %s (fallback %s), %d workers, time limit %s",
              plan.mode, plan.source, ", ".join(map(str, plan.outputs)), plan.method, plan.fallback,
              plan.workers, f"{plan.time_limit:.0f} s" if plan.time_limit else "none")
-    rows = load(plan.source)
+    try:
+        rows = load(plan.source)
+    except Exception as exc:  # nothing readable there: say what and where, no traceback
+        log.error("cannot read the data %s: %s: %s", plan.source, type(exc).__name__, exc)
+        raise SystemExit(1) from exc
     if plan.limit is not None:
         rows = islice(rows, plan.limit)
     counter = count_in_background(plan.source)

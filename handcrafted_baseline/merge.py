@@ -130,9 +130,10 @@ def prune_unconnected(g: Graph, keep_largest: bool) -> Graph:
         adj = csr_matrix((np.ones(len(g.edges)), (g.edges[:, 0], g.edges[:, 1])), shape=(n, n))
         _, labels = connected_components(adj, directed=False)
         sizes = np.bincount(labels[used])
-        best = np.flatnonzero(sizes == sizes.max())
-        first_member = [np.flatnonzero(used & (labels == b))[0] for b in best]
-        used &= labels == best[int(np.argmin(first_member))]
+        best = set(np.flatnonzero(sizes == sizes.max()).tolist())
+        # Ties go to the component met first in the iteration order of the official's set of used vertices.
+        first = next(i for i in set(g.edges.reshape(-1).tolist()) if labels[i] in best)
+        used &= labels == labels[first]
     return g.subset(used)
 
 

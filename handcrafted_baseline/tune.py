@@ -298,8 +298,11 @@ def _summary(scores: np.ndarray) -> dict[str, float]:
 
 def tune(train: DataSpec, trials: int, workers: int = 1, study_db: str | None = None,
          val: DataSpec | None = None, out: Path = DEFAULT_OUT, study_name: str = "baseline",
-         seed: int = 0) -> dict[str, Any]:
-    """Run (or resume) the study, write the best ``Params`` to ``out``; returns the metadata."""
+         seed: int = 0, max_minutes: float | None = None) -> dict[str, Any]:
+    """Run (or resume) the study, write the best ``Params`` to ``out``; returns the metadata.
+
+    ``max_minutes`` stops starting new trials after that much wall time (the study can be resumed).
+    """
     import optuna
     from tqdm import tqdm
     from tqdm.contrib.logging import logging_redirect_tqdm
@@ -325,6 +328,9 @@ def tune(train: DataSpec, trials: int, workers: int = 1, study_db: str | None = 
         remaining = max(0, trials - len(done))
         with logging_redirect_tqdm(), tqdm(total=trials, initial=len(done), desc="trials") as bar:
             for _ in range(remaining):
+                if max_minutes is not None and time.time() - t0 > 60 * max_minutes:
+                    log.info("time budget of %.0f min spent: stopping", max_minutes)
+                    break
                 trial = study.ask()
                 params = suggest(trial, ref)
                 s = pool.evaluate(params)
@@ -336,13 +342,14 @@ def tune(train: DataSpec, trials: int, workers: int = 1, study_db: str | None = 
                 log.debug("trial %d: %.4f %s", trial.number, s[:, 0].mean(), trial.params)
     best = study.best_trial
     params = suggest(optuna.trial.FixedTrial(best.params), ref)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     meta: dict[str, Any] = {
-        "trials": len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]),
+        "trials": len(complete),
         "best_trial": best.number,
         "train": {"data": train.describe(), "tuned": {k: best.user_attrs.get(k) for k in ("hss", "f1", "iou", "n")},
                   "default": default_train},
         "search_params": best.params,
-        "seconds": round(time.time() - t0, 1),
+        "trial_seconds": round(sum(t.duration.total_seconds() for t in complete), 1),
     }
     if val is not None:
         with ScenePool(val, workers) as vpool:
@@ -376,6 +383,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--study-db", help="SQLite (or .log journal) file: the study is resumed from it")
     ap.add_argument("--study-name", default="baseline")
     ap.add_argument("--seed", type=int, default=0, help="TPE sampler seed")
+    ap.add_argument("--max-minutes", type=float, help="start no new trial after this much wall time")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
@@ -387,7 +395,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     if a.data is None and a.val_synth_seed == a.synth_seed:
         ap.error("--val-synth-seed must differ from --synth-seed (disjoint scenes)")
     val = _spec(a.val, a.val_synth_seed, a.val_synth_scenes, a.synth_size, a.limit)
-    tune(train, a.trials, a.workers, a.study_db, val, a.out, a.study_name, a.seed)
+    tune(train, a.trials, a.workers, a.study_db, val, a.out, a.study_name, a.seed, a.max_minutes)
 
 
 if __name__ == "__main__":

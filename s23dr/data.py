@@ -38,8 +38,17 @@ empty user/group names and mode 0444, so the same rows give the same shard bytes
 The reader groups consecutive members by key (webdataset convention: the basename up to
 its first dot, plus the folder) and maps each member ``KEY.FIELD[.NN].EXT`` (also
 ``FIELD_NN``/``FIELD-NN``) by its field name and extension, so it also reads similarly
-laid-out foreign tars (hub shards' names are unpublished, §2). A member it cannot decode
-raises ``DataError`` naming the shard and member.
+laid-out foreign tars (hub shards' names are unpublished, §2).
+
+Bad samples do not end the stream: a sample whose members cannot be mapped or decoded
+(or that repeats a member) is logged and yielded as an *error row*
+``{"order_id": ..., "__error__": "SHARD: cannot decode member KEY.gestalt.00.png: ..."}``
+(``ERROR_KEY``; order_id from the sample's ``meta.json`` when that still decodes, else from
+the key; the GT fields ``wf_*`` of that ``meta.json`` are kept so the scene still scores 0).
+``Scene.from_row`` raises ``SceneError`` for an error row, so the runner writes the empty
+solution for it and goes on. ``decode_sample`` and ``row_at`` still raise ``DataError``. A shard
+that is not a readable tar at all still raises (its later samples cannot be found).
+``count(source)`` counts the samples from the tar headers alone (no member is decoded).
 """
 from __future__ import annotations
 
@@ -79,6 +88,10 @@ _SAFE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 _FIELD = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 _MEMBER = re.compile(r"^(?P<name>.+?)(?:[._-](?P<idx>\d+))?\.(?P<ext>[A-Za-z0-9]+)$")
 _HUB_ID = re.compile(r"^[\w.-]+/[\w.-]+$")
+#: the field of an error row holding why its sample could not be decoded
+ERROR_KEY = "__error__"
+#: fields of a bad sample's meta.json kept in its error row (so its GT still scores)
+ERROR_ROW_FIELDS: tuple[str, ...] = ("wf_vertices", "wf_edges", "wf_classifications")
 
 
 class DataError(ValueError):
@@ -216,7 +229,9 @@ def row_at(source: str | os.PathLike, index: int, split: str | None = None) -> d
     else:
         raw = (s for shard in src.shards for s in _samples(shard))
         found = next(islice(raw, index, None), None)
-        row = decode_sample(*found) if found is not None else None
+        if found is not None and found[3] is not None:
+            raise DataError(found[3])
+        row = decode_sample(*found[:3]) if found is not None else None
     if row is None:
         raise DataError(f"{os.fspath(source)!r} has no row {index}")
     return row
@@ -243,35 +258,99 @@ def _load_hub(repo_id: str, split: str | None, streaming: bool):
 
 
 def read_shard(path: str | os.PathLike) -> Iterator[dict]:
-    """Canonical rows of one tar shard (consecutive members grouped by key)."""
-    for key, members, where in _samples(path):
-        yield decode_sample(key, members, where)
+    """Canonical rows of one tar shard (consecutive members grouped by key).
+
+    A sample that cannot be decoded gives an error row (``error_row``), logged, and
+    reading goes on with the next sample.
+    """
+    for key, members, where, problem in _samples(path):
+        if problem is None:
+            try:
+                yield decode_sample(key, members, where)
+                continue
+            except DataError as exc:
+                problem = str(exc)
+        yield error_row(key, members, problem)
 
 
-def _samples(path: str | os.PathLike) -> Iterator[tuple[str, dict[str, bytes], str]]:
-    """``(key, {member suffix: bytes}, shard)`` of each sample of a shard, undecoded."""
+def error_row(key: str, members: Mapping[str, Any], problem: str) -> dict:
+    """The row standing for a sample that cannot be decoded: ``{"order_id", "__error__"}``
+    (plus the GT fields of its ``meta.json`` when that decodes); logs ``problem``."""
+    row: dict[str, Any] = {}
+    meta = members.get("meta.json", members.get("json"))
+    if meta is not None:
+        try:
+            value = _decode_value(meta, "json")
+            if isinstance(value, dict):
+                row = {k: value[k] for k in ("order_id", *ERROR_ROW_FIELDS) if k in value}
+        except Exception:  # the meta itself is what is broken
+            row = {}
+    row.setdefault("order_id", key.rsplit("/", 1)[-1])
+    row["order_id"] = str(row["order_id"])
+    row[ERROR_KEY] = problem
+    log.error("sample %s (order_id %s) cannot be read, going on without it: %s", key, row["order_id"], problem)
+    return row
+
+
+def _member_key(info: tarfile.TarInfo) -> tuple[str, str] | None:
+    """``(sample key, member suffix)`` of a tar member, or None for members that are skipped."""
+    if not info.isfile():
+        return None
+    folder, base = os.path.split(info.name)
+    if base.startswith((".", "_")) or "." not in base:
+        return None
+    stem, suffix = base.split(".", 1)
+    return (f"{folder}/{stem}" if folder else stem), suffix
+
+
+def _samples(path: str | os.PathLike) -> Iterator[tuple[str, dict[str, bytes], str, str | None]]:
+    """``(key, {member suffix: bytes}, shard, problem)`` of each sample of a shard, undecoded.
+
+    ``problem`` is None, or why the sample is bad although its members could be read
+    (a member that appears twice).
+    """
     where = os.fspath(path)
     key: str | None = None
     members: dict[str, bytes] = {}
+    problem: str | None = None
     with tarfile.open(where, mode="r|*") as tar:
         for info in tar:
-            if not info.isfile():
-                continue
-            folder, base = os.path.split(info.name)
-            if base.startswith((".", "_")) or "." not in base:
+            got = _member_key(info)
+            if got is None:
                 log.debug("%s: skipping member %s", where, info.name)
                 continue
-            stem, suffix = base.split(".", 1)
-            k = f"{folder}/{stem}" if folder else stem
+            k, suffix = got
             if k != key and key is not None:
-                yield key, members, where
-                members = {}
+                yield key, members, where, problem
+                members, problem = {}, None
             key = k
             if suffix in members:
-                raise DataError(f"{where}: member {info.name!r} appears twice")
+                problem = problem or f"{where}: member {info.name!r} appears twice"
+                continue
             members[suffix] = tar.extractfile(info).read()
     if key is not None:
-        yield key, members, where
+        yield key, members, where, problem
+
+
+def count(source: str | os.PathLike = COMPETITION_DATA, split: str | None = None) -> int:
+    """Number of samples (rows ``iter_rows`` yields, error rows included) of a local source.
+
+    Reads only the tar headers (uncompressed shards are seeked through, nothing is decoded).
+    Raises ``DataError`` for a hub id (its size is not known without reading it).
+    """
+    src = resolve(source, split)
+    if src.kind == "hub":
+        raise DataError(f"{src.ref!r} is a hub dataset id: its samples cannot be counted locally")
+    n = 0
+    for shard in src.shards:
+        key = None
+        with tarfile.open(shard, mode="r:*") as tar:
+            while (info := tar.next()) is not None:
+                got = _member_key(info)
+                if got is not None and got[0] != key:
+                    key = got[0]
+                    n += 1
+    return n
 
 
 def decode_sample(key: str, members: Mapping[str, Any], where: str = "<sample>") -> dict:
@@ -361,7 +440,11 @@ def canonical_row(row: Mapping[str, Any]) -> dict:
     ``{"bytes": ...}`` images become PIL images."""
     if "__key__" in row:
         members = {k: v for k, v in row.items() if not k.startswith("__") and v is not None}
-        return decode_sample(str(row["__key__"]), members, str(row.get("__url__", "<hub>")))
+        key = str(row["__key__"])
+        try:
+            return decode_sample(key, members, str(row.get("__url__", "<hub>")))
+        except DataError as exc:  # one bad sample must not end the stream
+            return error_row(key, members, str(exc))
     out: dict[str, Any] = {}
     for name, value in row.items():
         if name in IMAGE_FIELDS and isinstance(value, (list, tuple)):

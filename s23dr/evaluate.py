@@ -1,17 +1,43 @@
-"""Methods x data -> per-scene scores, a table per method, JSON and figures.
+"""Methods x data -> per-scene scores, a table per method, the paper's ablation, JSON and figures.
 
 ::
 
     python -m s23dr.evaluate --data DIR --methods baseline,baseline-tuned [--limit N] [--workers J]
                              [--json FILE] [--figures DIR] [--submission FILE]
+    python -m s23dr.evaluate --data DIR --ablation [--no-sweep] [--limit N] [--workers J]
+                             [--json FILE] [--figures DIR]
+    python -m s23dr.evaluate --data DIR --sweep [--sweep-method pointnet] [--hold best|paper]
+                             [--vertex-grid 0.05:0.95:0.05] [--edge-grid 0.4,0.5,0.65] ...
 
 Every method runs through ``s23dr.runner`` (parallel, one result per row, failures scored
 as the empty solution). ``--submission FILE`` scores an existing submission against the GT
 of the data, matching by ``order_id``; rows missing from it score 0 and are counted.
 
-For other tools (an ablation, a sweep), ``evaluate_methods(rows, methods, ...)`` returns
+Besides HSS/F1/IoU every scored record has edge precision/recall (``s23dr.edge_metrics``:
+a predicted edge is correct when a GT edge has both endpoints within 0.5 m, one-to-one
+Hungarian matching); summaries hold their per-scene means and pooled (micro) values.
+
+``--ablation`` prints the paper's Table I (§IV) on our data: rows ``ABLATION`` (baseline,
+baseline-tuned, pointnet-noclass, pointnet-vertexclass, pointnet), columns mean HSS, F1,
+IoU, edge precision, edge recall, seconds per scene, then the HSS ratios full pipeline /
+tuned baseline and full pipeline / baseline beside the paper's. A method that is not
+registered, or that fails on the first scenes (and then every scene) with one and the same
+reason (missing weights), is an ``n/a (reason)`` row. Then, unless ``--no-sweep``, the
+threshold sweeps of the paper's Figs. 3-4.
+
+Threshold sweeps (``sweep_thresholds``) need a method that follows ``ThresholdPipeline``:
+``score(scene)`` runs the threshold-independent work once, ``assemble(scored, v, e)`` makes
+the wireframe for thresholds ``v``/``e`` cheaply. The vertex sweep holds the edge threshold
+at the paper's 0.65; the edge sweep holds the vertex threshold at the vertex sweep's best
+(``--hold best``, default) or at the paper's 0.59 (``--hold paper``). Both curves (mean HSS,
+F1, IoU, edge precision/recall per threshold) go to ``--figures`` as
+``vertex_threshold.png``, ``edge_threshold.png`` and ``threshold_sweep.json`` (and into
+``--json``); the best thresholds are printed.
+
+For other tools, ``evaluate_methods(rows, methods, ...)`` returns
 ``{"records": [...], "summary": {method: {...}}}``. A record is one scene of one method:
-``method, order_id, index, hss, f1, iou, seconds, used, reason, failed`` plus the extra
+``method, order_id, index, hss, f1, iou, seconds, used, reason, failed``, the edge counts
+``edge_tp, edge_n_pred, edge_n_gt, edge_precision, edge_recall`` (with GT) plus the extra
 numbers the method set in ``last_metrics``; ``hss``/``f1``/``iou`` are None without GT.
 ``summarize(records)`` and ``format_table(summary)`` turn any list of records into the table.
 """
@@ -25,7 +51,8 @@ import sys
 import time
 from itertools import islice
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Iterable, Iterator, Mapping, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -33,21 +60,90 @@ log = logging.getLogger(__name__)
 
 QUANTILES: tuple[int, ...] = (5, 25, 50, 75, 95)
 SUBMISSION_PREFIX = "submission:"
+EDGE_FIELDS: tuple[str, ...] = ("edge_tp", "edge_n_pred", "edge_n_gt", "edge_precision", "edge_recall")
+#: a method whose first this many scenes all fail with the same reason is reported unavailable
+PROBE_SCENES = 3
 
 
 # --------------------------------------------------------------------------- records
 
-def _record(method: str, result) -> dict[str, Any]:
-    """One per-scene record of a ``runner.Result``."""
+def _record(method: str, result, gt=None) -> dict[str, Any]:
+    """One per-scene record of a ``runner.Result`` (with edge precision/recall when ``gt`` is given)."""
     s = result.score
     rec = {
         "method": method, "order_id": result.order_id, "index": result.index,
         "hss": s.hss if s else None, "f1": s.f1 if s else None, "iou": s.iou if s else None,
         "seconds": result.seconds, "used": result.method, "reason": result.reason, "failed": result.failed,
     }
+    if gt is not None and s is not None:
+        rec.update(edge_fields(result.wireframe, gt))
     for k, v in result.extras.items():
         rec.setdefault(k, v)
     return rec
+
+
+def edge_fields(pred, gt) -> dict[str, Any]:
+    """The record fields ``EDGE_FIELDS`` of one predicted wireframe against the GT wireframe."""
+    from .edge_metrics import edge_precision_recall
+
+    r = edge_precision_recall(pred.vertices, pred.edges, gt.vertices, gt.edges)
+    return dict(zip(EDGE_FIELDS, (r.tp, r.n_pred, r.n_gt, r.precision, r.recall)))
+
+
+def _safe_gt(row: Any):
+    """The GT wireframe of a row, or None (no GT, or GT that does not parse)."""
+    try:
+        return _gt_of(row) if isinstance(row, Mapping) else None
+    except Exception:
+        return None
+
+
+def _capture_gt(rows: Iterable[Any], gts: dict[int, Any]) -> Iterator[Any]:
+    """Pass the rows through, keeping each one's GT under its index (the runner's ``Result.index``)."""
+    for index, row in enumerate(rows):
+        gts[index] = _safe_gt(row)
+        yield row
+
+
+class _Unavailable(Exception):
+    """A method that cannot run at all (unregistered, cannot be built, no weights)."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+class _Probe:
+    """Spots a method that fails every scene for one reason (e.g. missing weights).
+
+    ``add`` raises ``_Unavailable`` once the first ``n`` scenes the method ran on all failed
+    with the same reason; ``verdict`` says the same for a run that ended sooner. Only the
+    method's own failures count (reasons that start with ``"METHOD: "``, as the runner
+    writes them); rows that could not be decoded never reached the method and are ignored.
+    """
+
+    def __init__(self, method: str, n: int = PROBE_SCENES):
+        self.prefix = f"{method}: "
+        self.n = n
+        self.ok = 0
+        self.reasons: list[str] = []
+
+    def add(self, failed: bool, reason: str | None) -> None:
+        if failed and reason and not reason.startswith(self.prefix):
+            return  # a row the method never saw
+        if failed and reason:
+            self.reasons.append(reason)
+        else:
+            self.ok += 1
+        if self.ok == 0 and len(self.reasons) >= self.n:
+            verdict = self.verdict()
+            if verdict is not None:
+                raise _Unavailable(verdict)
+
+    def verdict(self) -> str | None:
+        if self.ok == 0 and self.reasons and len(set(self.reasons)) == 1:
+            return self.reasons[0]
+        return None
 
 
 def _rows_for_passes(rows: Iterable[Any], limit: int | None):
@@ -72,31 +168,52 @@ def evaluate_methods(
     progress: bool = True,
     keep_wireframes: bool = False,
     total: int | None = None,
+    skip_unavailable: bool = False,
 ) -> dict[str, Any]:
     """Run each method over the rows; per-scene records and a summary per method.
 
     ``rows`` must be re-iterable (a list, a ``datasets`` dataset); a one-shot iterator is
     materialised. ``fallback=None`` scores each method alone. With ``keep_wireframes`` the
-    result also holds ``"wireframes": {method: {order_id: Wireframe}}`` (not JSON).
+    result also holds ``"wireframes": {method: {order_id: Wireframe}}`` (not JSON). With
+    ``skip_unavailable`` a method that fails its first ``PROBE_SCENES`` scenes (or, with
+    fewer scenes, all of them) for one reason is stopped and left out of records and
+    summary; ``"unavailable": {method: reason}`` says why (always present, maybe empty).
     """
     from .runner import predict_rows
 
     rows = _rows_for_passes(rows, limit)
     records: list[dict[str, Any]] = []
     wireframes: dict[str, dict[str, Any]] = {}
+    unavailable: dict[str, str] = {}
     for name in methods:
-        kept = wireframes.setdefault(name, {})
+        kept: dict[str, Any] = {}
+        mine: list[dict[str, Any]] = []
+        gts: dict[int, Any] = {}
+        probe = _Probe(name)
 
-        def on_result(r, name=name, kept=kept) -> None:
-            records.append(_record(name, r))
+        def on_result(r, name=name, kept=kept, mine=mine, gts=gts, probe=probe) -> None:
+            mine.append(_record(name, r, gts.pop(r.index, None)))
             if keep_wireframes:
                 kept[r.order_id] = r.wireframe
+            if skip_unavailable:
+                probe.add(r.failed, r.reason)
 
         t0 = time.monotonic()
-        predict_rows(_limited(rows, limit), name, workers=workers, fallback=fallback,
-                     on_result=on_result, progress=progress, total=total)
+        try:
+            predict_rows(_capture_gt(_limited(rows, limit), gts), name, workers=workers, fallback=fallback,
+                         on_result=on_result, progress=progress, total=total)
+            verdict = probe.verdict() if skip_unavailable else None
+        except _Unavailable as exc:
+            verdict = exc.reason
+        if verdict is not None:
+            log.warning("%s is unavailable: %s", name, verdict)
+            unavailable[name] = verdict
+            continue
         log.info("%s: %.1f s", name, time.monotonic() - t0)
-    out: dict[str, Any] = {"records": records, "summary": summarize(records)}
+        records.extend(mine)
+        if keep_wireframes:
+            wireframes[name] = kept
+    out: dict[str, Any] = {"records": records, "summary": summarize(records), "unavailable": unavailable}
     if keep_wireframes:
         out["wireframes"] = wireframes
     return out
@@ -117,7 +234,7 @@ def _score_pair(item: tuple[str, Any, Any]) -> tuple[str, Any]:
 
     order_id, pred, gt = item
     r = hss(pred.vertices, pred.edges, gt.vertices, gt.edges)
-    return order_id, r
+    return order_id, r, edge_fields(pred, gt)
 
 
 def _gt_pairs(rows: Iterable[Any], preds: Mapping[str, Any], stats: dict[str, int]):
@@ -153,13 +270,14 @@ def score_submission(
     stats: dict[str, Any] = {"no_gt": 0, "missing": set(), "seen": set()}
     pairs = _gt_pairs(_limited(rows, limit), preds, stats)
     records: list[dict[str, Any]] = []
-    for index, (oid, r) in enumerate(_map(_score_pair, pairs, workers)):
+    for index, (oid, r, edges) in enumerate(_map(_score_pair, pairs, workers)):
         is_missing = oid in stats["missing"]
         records.append({
             "method": name, "order_id": oid, "index": index, "hss": 0.0 if is_missing else float(r.hss),
             "f1": 0.0 if is_missing else float(r.f1), "iou": 0.0 if is_missing else float(r.iou),
             "seconds": None, "used": "missing" if is_missing else "submission",
             "reason": "missing from the submission" if is_missing else None, "failed": is_missing,
+            **edges,
         })
     extra = sorted(set(preds) - stats["seen"])
     missing = stats["missing"]
@@ -206,6 +324,7 @@ def summarize(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]
             used[r["used"]] = used.get(r["used"], 0) + 1
         out[method] = {
             **agg,
+            **_edge_summary(scored),
             "n_rows": len(mine),
             "n_failed": sum(bool(r["failed"]) for r in mine),
             "n_no_gt": len(mine) - len(scored),
@@ -216,18 +335,471 @@ def summarize(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]
     return out
 
 
+def _edge_summary(records: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+    """Per-scene means and pooled values of edge precision/recall (NaN without edge fields)."""
+    from .edge_metrics import EdgePR, pooled
+
+    have = [r for r in records if r.get("edge_precision") is not None]
+    if not have:
+        return {k: float("nan") for k in ("edge_precision", "edge_recall", "edge_precision_pooled",
+                                          "edge_recall_pooled")}
+    total = pooled(EdgePR(r["edge_tp"], r["edge_n_pred"], r["edge_n_gt"], 0.0, 0.0) for r in have)
+    return {
+        "edge_precision": float(np.mean([r["edge_precision"] for r in have])),
+        "edge_recall": float(np.mean([r["edge_recall"] for r in have])),
+        "edge_precision_pooled": total.precision,
+        "edge_recall_pooled": total.recall,
+    }
+
+
 def format_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
     """The summary as a fixed-width text table, one line per method."""
+    w = max([6, *map(len, summary)])
+
+    def num(x: float, fmt: str, width: int) -> str:
+        return f"{x:>{width}{fmt}}" if np.isfinite(x) else f"{'-':>{width}}"
+
     qs = " ".join(f"{'q' + str(q):>6}" for q in QUANTILES)
-    head = f"{'method':<24} {'n':>5} {'HSS':>7} {'F1':>7} {'IoU':>7} {qs} {'s med':>7} {'s mean':>7} {'failed':>6}"
+    head = (f"{'method':<{w}} {'n':>5} {'HSS':>7} {'F1':>7} {'IoU':>7} {'edgeP':>6} {'edgeR':>6} {qs} "
+            f"{'s med':>7} {'s mean':>7} {'failed':>6}")
     lines = [head, "-" * len(head)]
     for method, s in summary.items():
-        qv = " ".join(f"{s[f'q{q}']:>6.3f}" for q in QUANTILES)
+        qv = " ".join(num(s[f"q{q}"], ".3f", 6) for q in QUANTILES)
+        ep, er = s.get("edge_precision", float("nan")), s.get("edge_recall", float("nan"))
         lines.append(
-            f"{method:<24} {s['n']:>5} {s['hss']:>7.4f} {s['f1']:>7.4f} {s['iou']:>7.4f} {qv} "
-            f"{s['sec_median']:>7.2f} {s['sec_mean']:>7.2f} {s['n_failed']:>6}"
+            f"{method:<{w}} {s['n']:>5} {num(s['hss'], '.4f', 7)} {num(s['f1'], '.4f', 7)} {num(s['iou'], '.4f', 7)} "
+            f"{num(ep, '.3f', 6)} {num(er, '.3f', 6)} "
+            f"{qv} {num(s['sec_median'], '.2f', 7)} {num(s['sec_mean'], '.2f', 7)} {s['n_failed']:>6}"
         )
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- the paper's Table I
+
+#: the rows of the paper's Table I: (label, method)
+ABLATION: tuple[tuple[str, str], ...] = (
+    ("Baseline", "baseline"),
+    ("+ tuned parameters", "baseline-tuned"),
+    ("Our method", "pointnet-noclass"),
+    ("+ vertex classification", "pointnet-vertexclass"),
+    ("+ edge classification", "pointnet"),
+)
+#: the paper's Table I (its validation split; compare within a table only)
+PAPER_TABLE_I: dict[str, dict[str, float]] = {
+    "baseline": {"hss": 0.148, "f1": 0.220, "iou": 0.122},
+    "baseline-tuned": {"hss": 0.233, "f1": 0.304, "iou": 0.200},
+    "pointnet-noclass": {"hss": 0.257, "f1": 0.345, "iou": 0.217},
+    "pointnet-vertexclass": {"hss": 0.260, "f1": 0.387, "iou": 0.207},
+    "pointnet": {"hss": 0.286, "f1": 0.387, "iou": 0.239},
+}
+#: (numerator, denominator) methods of the printed ratios
+RATIOS: tuple[tuple[str, str], ...] = (("pointnet", "baseline-tuned"), ("pointnet", "baseline"))
+TABLE_COLUMNS: tuple[str, ...] = ("hss", "f1", "iou", "edge_precision", "edge_recall", "sec_mean")
+
+
+def ablation(
+    rows: Iterable[Any],
+    *,
+    workers: int = 1,
+    limit: int | None = None,
+    progress: bool = True,
+    methods: Sequence[tuple[str, str]] = ABLATION,
+    keep_wireframes: bool = False,
+) -> dict[str, Any]:
+    """The paper's Table I on ``rows``: one entry per ``(label, method)``, n/a when unavailable.
+
+    Returns ``{"table": [entry...], "ratios": [...], "records", "summary", "unavailable"}``;
+    an entry is ``{"label", "method", "status": "ok" | "n/a", "reason", "n", "n_failed",
+    "hss", "f1", "iou", "edge_precision", "edge_recall", "edge_precision_pooled",
+    "edge_recall_pooled", "sec_mean", "paper": {...}}``. Methods run alone (no fallback).
+    """
+    from .methods import available
+
+    registered = set(available())
+    runnable = [m for _, m in methods if m in registered]
+    report = evaluate_methods(rows, runnable, workers=workers, limit=limit, fallback=None, progress=progress,
+                              keep_wireframes=keep_wireframes, skip_unavailable=True)
+    table: list[dict[str, Any]] = []
+    for label, method in methods:
+        entry: dict[str, Any] = {"label": label, "method": method, "paper": PAPER_TABLE_I.get(method)}
+        if method not in registered:
+            entry.update(status="n/a", reason="not registered")
+        elif method in report["unavailable"]:
+            entry.update(status="n/a", reason=report["unavailable"][method])
+        else:
+            s = report["summary"].get(method, {})
+            entry.update(status="ok", reason=None, n=s.get("n", 0), n_failed=s.get("n_failed", 0),
+                         **{k: s.get(k, float("nan")) for k in (*TABLE_COLUMNS, "edge_precision_pooled",
+                                                                "edge_recall_pooled")})
+        table.append(entry)
+    report["table"] = table
+    report["ratios"] = ablation_ratios(table)
+    return report
+
+
+def ablation_ratios(table: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """``RATIOS`` of mean HSS/F1/IoU (None where a side is n/a or zero), beside the paper's."""
+    by = {e["method"]: e for e in table}
+    out = []
+    for num, den in RATIOS:
+        a, b = by.get(num), by.get(den)
+        entry: dict[str, Any] = {"numerator": num, "denominator": den}
+        for k in ("hss", "f1", "iou"):
+            ok = a is not None and b is not None and a["status"] == "ok" and b["status"] == "ok"
+            x, y = (a.get(k), b.get(k)) if ok else (None, None)
+            entry[k] = float(x / y) if ok and x is not None and y and np.isfinite(x) and np.isfinite(y) else None
+            pa, pb = PAPER_TABLE_I.get(num, {}).get(k), PAPER_TABLE_I.get(den, {}).get(k)
+            entry[f"paper_{k}"] = pa / pb if pa and pb else None
+        out.append(entry)
+    return out
+
+
+def format_ablation(report: Mapping[str, Any], title: str = "Table I (paper §IV) on this data") -> str:
+    """The ablation table, then the ratios; n/a rows give their reason."""
+    table = report["table"]
+    lw = max(len(e["label"]) for e in table)
+    mw = max(len(e["method"]) for e in table)
+    n = max((e.get("n", 0) for e in table if e["status"] == "ok"), default=0)
+
+    def num(x: Any, fmt: str = ".4f", width: int = 7) -> str:
+        return f"{x:>{width}{fmt}}" if isinstance(x, (int, float)) and np.isfinite(x) else f"{'-':>{width}}"
+
+    head = (f"{'':<{lw}} {'method':<{mw}} {'HSS':>7} {'F1':>7} {'IoU':>7} {'edge P':>7} {'edge R':>7} "
+            f"{'s/scene':>7} {'failed':>6}   paper HSS / F1 / IoU")
+    lines = [f"{title} ({n} scenes)", head, "-" * len(head)]
+    for e in table:
+        paper = e.get("paper")
+        ref = f"{paper['hss']:.3f} / {paper['f1']:.3f} / {paper['iou']:.3f}" if paper else ""
+        if e["status"] != "ok":
+            reason = str(e["reason"])
+            reason = reason if len(reason) <= 90 else reason[:87] + "..."
+            lines.append(f"{e['label']:<{lw}} {e['method']:<{mw}} n/a ({reason})")
+            continue
+        lines.append(
+            f"{e['label']:<{lw}} {e['method']:<{mw}} {num(e['hss'])} {num(e['f1'])} {num(e['iou'])} "
+            f"{num(e['edge_precision'], '.3f')} {num(e['edge_recall'], '.3f')} {num(e['sec_mean'], '.2f')} "
+            f"{e['n_failed']:>6}   {ref}")
+    lines.append("edge P/R: per-scene means (a predicted edge is correct when both endpoints are within 0.5 m "
+                 "of a GT edge's, one-to-one)")
+    for r in report["ratios"]:
+        ours = "n/a" if r["hss"] is None else f"{r['hss']:.3f}"
+        paper = "" if r["paper_hss"] is None else f" (paper {r['paper_hss']:.3f})"
+        lines.append(f"HSS ratio {r['numerator']} / {r['denominator']}: {ours}{paper}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- threshold sweeps
+
+#: the paper's best thresholds (§IV): the values a sweep holds the other threshold at
+PAPER_THRESHOLDS: dict[str, float] = {"vertex": 0.59, "edge": 0.65}
+DEFAULT_GRID: tuple[float, ...] = tuple(float(x) for x in np.round(np.arange(0.05, 0.951, 0.05), 2))
+SWEEP_METRICS: tuple[str, ...] = ("hss", "f1", "iou", "edge_tp", "edge_n_pred", "edge_n_gt",
+                                  "edge_precision", "edge_recall")
+
+
+@runtime_checkable
+class ThresholdPipeline(Protocol):
+    """What a method must provide for threshold sweeps (Figs. 3-4 of the paper).
+
+    - ``score(scene) -> ScoredScene``: everything that does not depend on the two thresholds,
+      done once per scene (candidates, VertexNet outputs of every candidate). The result is
+      opaque to the evaluator and stays in the worker process (it need not pickle).
+    - ``assemble(scored, vertex_threshold, edge_threshold) -> Wireframe``: the wireframe those
+      thresholds give; must equal ``predict(scene)`` of the same pipeline configured with those
+      thresholds. It is called for every (vertex, edge) pair of the grids with the same
+      ``scored`` (vertex thresholds in the outer loop), so work that depends only on the
+      vertex threshold (merging, pair proposals, EdgeNet probabilities of the proposals)
+      should be cached in ``scored`` per distinct vertex set; re-thresholding edges must be
+      cheap. ``assemble`` must not change what later calls return.
+    """
+
+    def score(self, scene: Any) -> Any: ...
+
+    def assemble(self, scored: Any, vertex_threshold: float, edge_threshold: float) -> Any: ...
+
+
+def supports_sweep(method: Any) -> bool:
+    """The method follows ``ThresholdPipeline``."""
+    return callable(getattr(method, "score", None)) and callable(getattr(method, "assemble", None))
+
+
+@dataclass(frozen=True)
+class _SweepTask:
+    index: int
+    order_id: str
+    row: Any
+    method: str
+    v_grid: tuple[float, ...]
+    e_grid: tuple[float, ...]
+    j_hold: int  # column of the vertex sweep (edge threshold held)
+    i_hold: int | None  # row of the edge sweep when it is known up front (hold="paper")
+
+
+def _metrics(pred, gt) -> tuple[float, ...]:
+    from .metric import hss
+
+    r = hss(pred.vertices, pred.edges, gt.vertices, gt.edges)
+    e = edge_fields(pred, gt)
+    return (float(r.hss), float(r.f1), float(r.iou), *(e[k] for k in EDGE_FIELDS))
+
+
+class _SceneGrid:
+    """Unique wireframes of one scene over the threshold grid, their metrics computed on demand."""
+
+    def __init__(self, gt, shape: tuple[int, int]):
+        self.gt = gt
+        self.index = np.zeros(shape, dtype=np.int64)
+        self.wireframes: list[Any] = []
+        self.metrics: dict[int, tuple[float, ...]] = {}
+
+    def put(self, i: int, j: int, wf) -> None:
+        for k in range(len(self.wireframes) - 1, -1, -1):  # recent ones first: neighbours repeat
+            o = self.wireframes[k]
+            if (o.vertices.shape == wf.vertices.shape and o.edges.shape == wf.edges.shape
+                    and np.array_equal(o.vertices, wf.vertices) and np.array_equal(o.edges, wf.edges)):
+                self.index[i, j] = k
+                return
+        self.index[i, j] = len(self.wireframes)
+        self.wireframes.append(wf)
+
+    def metric(self, i: int, j: int) -> tuple[float, ...]:
+        k = int(self.index[i, j])
+        if k not in self.metrics:
+            self.metrics[k] = _metrics(self.wireframes[k], self.gt)
+        return self.metrics[k]
+
+    def column(self, j: int) -> list[tuple[float, ...]]:
+        return [self.metric(i, j) for i in range(self.index.shape[0])]
+
+    def row(self, i: int) -> list[tuple[float, ...]]:
+        return [self.metric(i, j) for j in range(self.index.shape[1])]
+
+
+def _sweep_scene(task: _SweepTask) -> dict[str, Any]:
+    """Score one scene once, assemble it over the grid, compute the vertex (and edge) curve."""
+    from .runner import _checked, _method, _row_gt
+    from .sample import Scene, Wireframe
+
+    out: dict[str, Any] = {"index": task.index, "order_id": task.order_id, "failed": False, "reason": None,
+                           "seconds": 0.0}
+    shape = (len(task.v_grid), len(task.e_grid))
+    try:
+        scene = Scene.from_row(task.row)
+        gt = scene.gt
+    except Exception as exc:
+        scene, gt = None, _row_gt(task.row)
+        out.update(failed=True, reason=f"{type(exc).__name__}: {exc}")
+    if gt is None:
+        out["no_gt"] = True
+        return out
+    grid = _SceneGrid(gt, shape)
+    if scene is not None:
+        try:
+            method = _method(task.method)
+            if not supports_sweep(method):
+                raise TypeError(f"{type(method).__name__} has no score()/assemble() (s23dr.evaluate.ThresholdPipeline)")
+            t0 = time.perf_counter()
+            scored = method.score(scene)
+            for i, v in enumerate(task.v_grid):
+                for j, e in enumerate(task.e_grid):
+                    grid.put(i, j, _checked(method.assemble(scored, float(v), float(e))))
+            out["seconds"] = time.perf_counter() - t0
+        except Exception as exc:
+            out.update(failed=True, reason=f"{task.method}: {type(exc).__name__}: {exc}")
+    if out["failed"]:  # the empty solution at every threshold, as the runner would write
+        grid = _SceneGrid(gt, shape)
+        grid.wireframes = [Wireframe.empty()]
+    out["vertex"] = grid.column(task.j_hold)
+    if task.i_hold is not None:
+        out["edge"] = grid.row(task.i_hold)
+    else:
+        out["grid"] = grid  # the edge curve needs the vertex sweep's best row: computed later
+    out["n_wireframes"] = len(grid.wireframes)
+    return out
+
+
+def _edge_row(item: tuple[Any, int]) -> list[tuple[float, ...]]:
+    grid, i = item
+    return grid.row(i)
+
+
+def _best(thresholds: Sequence[float], values: Sequence[float], prefer: float) -> int:
+    """Index of the highest value; ties go to the threshold nearest ``prefer``."""
+    v = np.asarray(values, dtype=float)
+    top = np.flatnonzero(v >= np.nanmax(v) - 1e-12)
+    return int(top[np.argmin(np.abs(np.asarray(thresholds, dtype=float)[top] - prefer))])
+
+
+def _curve(thresholds: Sequence[float], per_scene: Sequence[Sequence[tuple[float, ...]]], held: dict[str, Any],
+           prefer: float) -> dict[str, Any]:
+    """Means over scenes per threshold (and pooled edge P/R), the best threshold by mean HSS."""
+    arr = np.asarray(per_scene, dtype=float).reshape(len(per_scene), len(thresholds), len(SWEEP_METRICS))
+    col = {k: arr[:, :, n] for n, k in enumerate(SWEEP_METRICS)}
+    out: dict[str, Any] = {"thresholds": [float(t) for t in thresholds], **held}
+    for k in ("hss", "f1", "iou", "edge_precision", "edge_recall"):
+        out[k] = col[k].mean(axis=0).tolist()
+    tp, npred, ngt = (col[k].sum(axis=0) for k in ("edge_tp", "edge_n_pred", "edge_n_gt"))
+    out["edge_precision_pooled"] = np.where(npred > 0, tp / np.maximum(npred, 1), 0.0).tolist()
+    out["edge_recall_pooled"] = np.where(ngt > 0, tp / np.maximum(ngt, 1), 1.0).tolist()
+    b = _best(thresholds, out["hss"], prefer)
+    out["best"] = float(thresholds[b])
+    out["best_hss"] = out["hss"][b]
+    out["best_f1"], out["best_iou"] = out["f1"][b], out["iou"][b]
+    return out
+
+
+def parse_grid(text: str | None, must: float | None = None) -> tuple[float, ...]:
+    """``"a:b:step"`` (inclusive) or ``"x,y,z"`` -> sorted thresholds; ``must`` is added."""
+    if not text:
+        values = list(DEFAULT_GRID)
+    elif ":" in text:
+        a, b, step = (float(x) for x in text.split(":"))
+        values = list(np.arange(a, b + step / 2, step))
+    else:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    if must is not None:
+        values.append(must)
+    values = sorted({round(float(v), 6) for v in values})
+    if not values or any(not 0.0 <= v <= 1.0 for v in values):
+        raise ValueError(f"thresholds must lie in [0, 1]: {text!r}")
+    return tuple(values)
+
+
+def sweep_thresholds(
+    rows: Iterable[Any],
+    method: str = "pointnet",
+    *,
+    workers: int = 1,
+    limit: int | None = None,
+    vertex_grid: Sequence[float] | None = None,
+    edge_grid: Sequence[float] | None = None,
+    hold: str = "best",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """HSS, F1, IoU, edge P/R vs the vertex threshold and vs the edge threshold (Figs. 3-4).
+
+    Each scene is scored once (``ThresholdPipeline.score``) and assembled for every grid
+    point in a worker process. The vertex curve holds the edge threshold at the paper's
+    value; the edge curve holds the vertex threshold at the vertex curve's best
+    (``hold="best"``) or the paper's (``hold="paper"``). A scene that fails scores the empty
+    solution at every threshold. Returns ``{"status": "ok", "method", "n", "n_failed",
+    "vertex": curve, "edge": curve, "paper": PAPER_THRESHOLDS, "seconds_per_scene"}``
+    (a curve: ``thresholds``, per-threshold ``hss``/``f1``/``iou``/``edge_precision``/
+    ``edge_recall`` means and pooled edge P/R, ``best``, ``best_hss``, the held threshold), or
+    ``{"status": "n/a", "reason"}`` when the method is not registered, lacks the protocol or
+    fails its first scenes for one reason.
+    """
+    from tqdm import tqdm
+
+    from .methods import available
+
+    if hold not in ("best", "paper"):
+        raise ValueError(f"hold must be 'best' or 'paper', not {hold!r}")
+    pv, pe = PAPER_THRESHOLDS["vertex"], PAPER_THRESHOLDS["edge"]
+    v_grid = parse_grid(None, pv) if vertex_grid is None else tuple(sorted({*map(float, vertex_grid), pv}))
+    e_grid = parse_grid(None, pe) if edge_grid is None else tuple(sorted({*map(float, edge_grid), pe}))
+    if method not in available():
+        return {"status": "n/a", "method": method, "reason": "not registered"}
+    j_hold = e_grid.index(pe)
+    i_hold = v_grid.index(pv) if hold == "paper" else None
+
+    def tasks() -> Iterator[_SweepTask]:
+        for index, row in enumerate(_limited(rows, limit)):
+            oid = row.get("order_id") if isinstance(row, Mapping) else None
+            yield _SweepTask(index, str(oid) if oid is not None else f"<row {index}>", row, method,
+                             v_grid, e_grid, j_hold, i_hold)
+
+    t0 = time.monotonic()
+    results: list[dict[str, Any]] = []
+    probe = _Probe(method)
+    bar = tqdm(disable=not progress, file=sys.stderr, unit="scene", desc=f"sweep {method}")
+    try:
+        for r in _map(_sweep_scene, tasks(), workers, chunk=2):
+            bar.update(1)
+            probe.add(r["failed"], r["reason"])
+            if not r.get("no_gt"):
+                results.append(r)
+    except _Unavailable as exc:
+        return {"status": "n/a", "method": method, "reason": exc.reason}
+    finally:
+        bar.close()
+    verdict = probe.verdict()
+    if verdict is not None:
+        return {"status": "n/a", "method": method, "reason": verdict}
+    if not results:
+        return {"status": "n/a", "method": method, "reason": "no scene with GT"}
+    vertex = _curve(v_grid, [r["vertex"] for r in results], {"edge_threshold": pe}, prefer=pv)
+    v_held = pv if hold == "paper" else vertex["best"]
+    if hold == "paper":
+        edge_rows = [r["edge"] for r in results]
+    else:
+        i = v_grid.index(v_held)
+        edge_rows = list(_map(_edge_row, ((r.pop("grid"), i) for r in results), workers))
+    edge = _curve(e_grid, edge_rows, {"vertex_threshold": v_held}, prefer=pe)
+    secs = [r["seconds"] for r in results if not r["failed"]]
+    return {
+        "status": "ok", "method": method, "hold": hold, "n": len(results),
+        "n_failed": sum(r["failed"] for r in results), "paper": dict(PAPER_THRESHOLDS),
+        "vertex": vertex, "edge": edge,
+        "seconds_per_scene": float(np.mean(secs)) if secs else None,
+        "wall_seconds": time.monotonic() - t0,
+        "failures": [{"order_id": r["order_id"], "reason": r["reason"]} for r in results if r["failed"]][:50],
+    }
+
+
+def format_sweep(sweep: Mapping[str, Any]) -> str:
+    """Both curves as text and the best thresholds."""
+    if sweep.get("status") != "ok":
+        return f"threshold sweep of {sweep.get('method')}: n/a ({sweep.get('reason')})"
+    lines = [f"threshold sweep of {sweep['method']} ({sweep['n']} scenes, {sweep['n_failed']} failed)"]
+    for kind, held_key, held_name in (("vertex", "edge_threshold", "edge"), ("edge", "vertex_threshold", "vertex")):
+        c = sweep[kind]
+        lines.append(f"{kind} threshold ({held_name} threshold held at {c[held_key]:.2f}):")
+        lines.append(f"  {'thr':>5} {'HSS':>7} {'F1':>7} {'IoU':>7} {'edge P':>7} {'edge R':>7}")
+        for n, t in enumerate(c["thresholds"]):
+            mark = " <- best" if t == c["best"] else ""
+            lines.append(f"  {t:>5.2f} {c['hss'][n]:>7.4f} {c['f1'][n]:>7.4f} {c['iou'][n]:>7.4f} "
+                         f"{c['edge_precision'][n]:>7.3f} {c['edge_recall'][n]:>7.3f}{mark}")
+    v, e, paper = sweep["vertex"], sweep["edge"], sweep["paper"]
+    lines.append(f"best vertex threshold {v['best']:.2f} (HSS {v['best_hss']:.4f}; paper {paper['vertex']:.2f})")
+    lines.append(f"best edge threshold {e['best']:.2f} (HSS {e['best_hss']:.4f} at vertex threshold "
+                 f"{e['vertex_threshold']:.2f}; paper {paper['edge']:.2f})")
+    return "\n".join(lines)
+
+
+def sweep_figures(sweep: Mapping[str, Any], folder: str | Path) -> list[Path]:
+    """``vertex_threshold.png`` and ``edge_threshold.png`` (HSS, F1, IoU; edge P/R dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for kind, held_key, held_name in (("vertex", "edge_threshold", "edge"), ("edge", "vertex_threshold", "vertex")):
+        c = sweep[kind]
+        fig, ax = plt.subplots(figsize=(6, 3.6))
+        t = c["thresholds"]
+        for key, label, style in (("hss", "HSS", "-"), ("f1", "F1", "-"), ("iou", "IoU", "-"),
+                                  ("edge_precision", "edge precision", "--"), ("edge_recall", "edge recall", "--")):
+            ax.plot(t, c[key], style, marker="o" if style == "-" else None, ms=3, lw=1.6 if style == "-" else 1.0,
+                    label=label)
+        ax.axvline(c["best"], color="k", lw=1, alpha=0.6, label=f"best {c['best']:.2f}")
+        ax.axvline(sweep["paper"][kind], color="tab:red", lw=1, ls=":", label=f"paper {sweep['paper'][kind]:.2f}")
+        ax.set_xlabel(f"{kind} classifier threshold")
+        ax.set_ylabel("mean per scene")
+        ax.set_ylim(0, 1)
+        ax.set_title(f"{sweep['method']}: {kind} threshold ({held_name} threshold {c[held_key]:.2f}, "
+                     f"n={sweep['n']})", fontsize=9)
+        ax.legend(fontsize=7, ncol=2, loc="best")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        p = folder / f"{kind}_threshold.png"
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        paths.append(p)
+    return paths
 
 
 # --------------------------------------------------------------------------- figures
@@ -274,6 +846,7 @@ def draw_scenes(rows: Iterable[Any], wireframes: Mapping[str, Mapping[str, Any]]
                 folder: str | Path) -> list[Path]:
     """Draw each method's prediction over the GT for the chosen scenes (PNG per scene and method)."""
     from .sample import Scene
+    from .viz import draw_wireframes
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -292,7 +865,7 @@ def draw_scenes(rows: Iterable[Any], wireframes: Mapping[str, Mapping[str, Any]]
         for method, preds in wireframes.items():
             if oid in preds:
                 p = folder / f"scene_{_safe(oid)}_{_safe(method)}.png"
-                _draw(scene, preds[oid], p, title=f"{oid} - {method}")
+                draw_wireframes(scene, preds[oid], p)
                 paths.append(p)
         if not wanted:
             break
@@ -301,42 +874,6 @@ def draw_scenes(rows: Iterable[Any], wireframes: Mapping[str, Mapping[str, Any]]
 
 def _safe(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
-
-
-def _draw(scene, pred, path: Path, title: str) -> None:
-    try:
-        from .viz import draw_wireframes
-    except ImportError:
-        _draw_3d(scene, pred, path, title)
-        return
-    draw_wireframes(scene, pred, path)
-
-
-def _draw_3d(scene, pred, path: Path, title: str) -> None:
-    """Stand-in until ``s23dr.viz`` exists: 3D lines, prediction (red) over GT (black)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig = plt.figure(figsize=(5, 5))
-    ax = fig.add_subplot(projection="3d")
-    for wf, color, label in ((scene.gt, "black", "GT"), (pred, "tab:red", "prediction")):
-        if wf is None:
-            continue
-        for k, (i, j) in enumerate(wf.edges):
-            seg = wf.vertices[[i, j]]
-            ax.plot(*seg.T, color=color, lw=1.2, label=label if k == 0 else None)
-        ax.scatter(*wf.vertices.T, color=color, s=6)
-    pts = [wf.vertices for wf in (scene.gt, pred) if wf is not None and len(wf.vertices)]
-    if pts:
-        allv = np.concatenate(pts)
-        ax.set_box_aspect(np.maximum(np.ptp(allv, axis=0), 1e-3))
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # --------------------------------------------------------------------------- command line
@@ -364,15 +901,34 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m s23dr.evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("--data", required=True, help="source with GT (shard folder/glob, hub id)")
     p.add_argument("--methods", help="comma-separated method names (default: baseline, "
-                                     "or none when --submission is given)")
+                                     "or none when --submission, --ablation or --sweep is given)")
     p.add_argument("--submission", type=Path, help="score this submission file against the data's GT")
+    p.add_argument("--ablation", action="store_true",
+                   help="the paper's Table I (baseline .. pointnet), then the threshold sweeps")
+    p.add_argument("--no-sweep", action="store_true", help="with --ablation: skip the threshold sweeps")
+    p.add_argument("--sweep", action="store_true", help="threshold sweeps (Figs. 3-4) of --sweep-method")
+    p.add_argument("--sweep-method", default="pointnet", help="method swept (default pointnet)")
+    p.add_argument("--vertex-grid", help="vertex thresholds: a:b:step or x,y,...  (default 0.05:0.95:0.05, "
+                                         "plus the paper's 0.59)")
+    p.add_argument("--edge-grid", help="edge thresholds, as --vertex-grid (plus the paper's 0.65)")
+    p.add_argument("--hold", choices=("best", "paper"), default="best",
+                   help="vertex threshold the edge sweep holds: the vertex sweep's best (default) or 0.59")
     p.add_argument("--limit", type=int, help="first N rows only")
     p.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     p.add_argument("--fallback", help="fallback method for failing scenes (default: none)")
-    p.add_argument("--json", type=Path, help="write records and summary here")
-    p.add_argument("--figures", type=Path, help="folder for the HSS histograms and scene drawings")
+    p.add_argument("--json", type=Path, help="write records and summary (and ablation, sweeps) here")
+    p.add_argument("--figures", type=Path, help="folder for the HSS histograms, scene drawings and sweep plots")
     p.add_argument("--draw", type=int, default=3, help="scenes to draw per method with --figures (default 3)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.ablation and args.methods:
+        p.error("--ablation runs its own methods: leave out --methods")
+    return args
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_jsonable_floats(obj), indent=1, default=_json_default))
+    log.info("wrote %s", path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -382,29 +938,51 @@ def main(argv: list[str] | None = None) -> int:
     from .data import load
 
     workers = args.workers or len(os.sched_getaffinity(0))
-    names = [m for m in (args.methods or ("" if args.submission else "baseline")).split(",") if m]
+    default = "" if (args.submission or args.ablation or args.sweep) else "baseline"
+    names = [m for m in (args.methods or default).split(",") if m]
     rows = load(args.data)
     report: dict[str, Any] = {"records": [], "summary": {}}
     if names:
         report = evaluate_methods(rows, names, workers=workers, limit=args.limit, fallback=args.fallback,
                                   keep_wireframes=args.figures is not None)
+    if args.ablation:
+        abl = ablation(rows, workers=workers, limit=args.limit)
+        report["records"] += abl["records"]
+        report["summary"].update(abl["summary"])
+        report["ablation"] = {"table": abl["table"], "ratios": abl["ratios"]}
     if args.submission:
         sub = score_submission(rows, args.submission, workers=workers, limit=args.limit)
         report["records"] += sub["records"]
         report["summary"].update(sub["summary"])
         report["missing"], report["extra"] = sub["missing"], sub["extra"]
+    if args.sweep or (args.ablation and not args.no_sweep):
+        report["sweep"] = sweep_thresholds(
+            rows, args.sweep_method, workers=workers, limit=args.limit, hold=args.hold,
+            vertex_grid=parse_grid(args.vertex_grid) if args.vertex_grid else None,
+            edge_grid=parse_grid(args.edge_grid) if args.edge_grid else None)
     wireframes = report.pop("wireframes", None)
-    print(format_table(report["summary"]))
+    if report["summary"]:
+        print(format_table(report["summary"]))
+    if "ablation" in report:
+        print()
+        print(format_ablation(report["ablation"]))
+    if "sweep" in report:
+        print()
+        print(format_sweep(report["sweep"]))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(_jsonable_floats(report), indent=1, default=_json_default))
-        log.info("wrote %s", args.json)
+        _write_json(args.json, report)
     if args.figures:
-        log.info("figures: %s", hss_histograms(report["records"], args.figures / "hss_hist.png"))
+        if report["records"]:
+            log.info("figures: %s", hss_histograms(report["records"], args.figures / "hss_hist.png"))
         if wireframes and names:
             picks = pick_scenes(report["records"], names[0], args.draw)
             for p in draw_scenes(_limited(rows, args.limit), wireframes, picks, args.figures):
                 log.info("figures: %s", p)
+        if "sweep" in report:
+            _write_json(args.figures / "threshold_sweep.json", report["sweep"])
+            if report["sweep"].get("status") == "ok":
+                for p in sweep_figures(report["sweep"], args.figures):
+                    log.info("figures: %s", p)
     return 0
 
 

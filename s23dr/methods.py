@@ -28,8 +28,12 @@ class Method(Protocol):
 
 
 _FACTORIES: dict[str, Callable[[], Method]] = {}
-#: modules whose import registers methods
-_PROVIDERS: tuple[str, ...] = ("handcrafted_baseline.methods", "s23dr.pointnet.predict")
+#: modules whose import registers methods, by method-name prefix (imported only when needed,
+#: so that e.g. the baseline never pays for importing torch)
+_PROVIDERS: dict[str, str] = {
+    "baseline": "handcrafted_baseline.methods",
+    "pointnet": "s23dr.pointnet.predict",
+}
 
 
 def register(name: str) -> Callable[[Callable[[], Method]], Callable[[], Method]]:
@@ -42,8 +46,10 @@ def register(name: str) -> Callable[[Callable[[], Method]], Callable[[], Method]
     return deco
 
 
-def _load_providers() -> None:
-    for mod in _PROVIDERS:
+def _load_providers(name: str | None = None) -> None:
+    for prefix, mod in _PROVIDERS.items():
+        if name is not None and not name.startswith(prefix):
+            continue
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:
@@ -59,7 +65,10 @@ def available() -> list[str]:
 
 def get_method(name: str) -> Method:
     """A new instance of the method registered as ``name``."""
-    _load_providers()
+    if name not in _FACTORIES:
+        _load_providers(name)
+    if name not in _FACTORIES:
+        _load_providers()
     if name not in _FACTORIES:
         raise KeyError(f"unknown method {name!r}; available: {', '.join(sorted(_FACTORIES)) or 'none'}")
     return _FACTORIES[name]()

@@ -38,7 +38,7 @@ _THETA = np.linspace(0.0, np.pi * 2.0, _SECTIONS + 1)[:-1]  # as trimesh.creatio
 _COS = np.cos(_THETA)
 _SIN = np.sin(_THETA)
 _MIN_LENGTH = 1e-6  # get_one_primitive skips shorter edges
-_PERTURB = 1e-7  # relative size of the symbolic perturbation (scale about each centre)
+_PERTURB = 1e-9  # relative size of the symbolic perturbation (scale about each centre)
 _NF = _SECTIONS + 2  # faces (and planes) per prism: 6 sides, bottom cap, top cap
 _NV = _SECTIONS  # max vertices of a prism face
 
@@ -362,56 +362,55 @@ def _covered_areas(
         cnt[:n_k] = cc
         cur = max(cur, w)
     z, lab = z[:, :cur], lab[:, :cur]
-    good = cnt >= 3
     face_id = owner * _NF + face
-    order = np.flatnonzero(good)[np.argsort(face_id[good], kind="stable")]
-    owner, clipper, face, z, cnt, lab, lines, line_off, face_id = (
-        x[order] for x in (owner, clipper, face, z, cnt, lab, lines, line_off, face_id)
-    )
     n_rows, width = lab.shape
     idx = np.arange(width)
     valid = idx[None, :] < cnt[:, None]
     # Green's theorem terms of every polygon edge (row, t): vertex t -> t + 1
     nxt = np.where(idx[None, :] + 1 < cnt[:, None], idx[None, :] + 1, 0)
     green = 0.5 * (np.conj(z) * np.take_along_axis(z, nxt, axis=1)).imag * valid
-    zr = np.where(valid, z.real, np.nan)
-    zi = np.where(valid, z.imag, np.nan)
-    box_lo = np.stack([np.nanmin(zr, axis=1), np.nanmin(zi, axis=1)], axis=1) - 1e-9
-    box_hi = np.stack([np.nanmax(zr, axis=1), np.nanmax(zi, axis=1)], axis=1) + 1e-9
+    box = [
+        np.where(valid, z.real, np.inf).min(axis=1) - 1e-9,
+        np.where(valid, z.imag, np.inf).min(axis=1) - 1e-9,
+        np.where(valid, z.real, -np.inf).max(axis=1) + 1e-9,
+        np.where(valid, z.imag, -np.inf).max(axis=1) + 1e-9,
+    ]
     # active lines of each polygon (those its edges lie on); the face's own edge lines are never
-    # needed, every polygon being inside the face
+    # needed, every polygon being inside the face; void lines pad the lists
     is_line = valid & (lab >= _NV)
     present = np.zeros((n_rows, _NF), dtype=bool)
     present[np.nonzero(is_line)[0], lab[is_line] - _NV] = True
     n_act = present.sum(axis=1)
     n_a = max(int(n_act.max(initial=0)), 1)
     act_q = np.argsort(~present, axis=1, kind="stable")[:, :n_a]
-    act_lines = np.take_along_axis(lines, act_q, axis=1)  # (N, A) complex
-    act_off = np.take_along_axis(line_off, act_q, axis=1)
-    # pairs of polygons in the same face with overlapping boxes: (row a, row b), a != b
-    _, start, size = np.unique(face_id, return_index=True, return_counts=True)
+    act_ok = np.arange(n_a)[None, :] < n_act[:, None]
+    act_lines = np.where(act_ok, np.take_along_axis(lines, act_q, axis=1), 0.0)  # (N, A) complex
+    act_off = np.where(act_ok, np.take_along_axis(line_off, act_q, axis=1), 1.0)
+    # pairs of polygons (rows a != b) in the same face with overlapping boxes
+    good = np.flatnonzero(cnt >= 3)
+    by_face = good[np.argsort(face_id[good], kind="stable")]
+    _, start, size = np.unique(face_id[by_face], return_index=True, return_counts=True)
     row_start = np.repeat(start, size)
     n_partners = np.repeat(size, size) - 1
-    pa = np.repeat(np.arange(n_rows), n_partners)
-    r = np.arange(len(pa)) - np.repeat(np.cumsum(n_partners) - n_partners, n_partners)
-    pb = row_start[pa] + r + (r >= (pa - row_start[pa]))
-    hit = np.ones(len(pa), dtype=bool)
-    for lo_c, hi_c in zip(box_lo.T, box_hi.T):
-        hit &= (np.take(lo_c, pa) <= np.take(hi_c, pb)) & (np.take(lo_c, pb) <= np.take(hi_c, pa))
+    sa = np.repeat(np.arange(len(by_face)), n_partners)
+    r = np.arange(len(sa)) - np.repeat(np.cumsum(n_partners) - n_partners, n_partners)
+    pa, pb = by_face[sa], by_face[row_start[sa] + r + (r >= (sa - row_start[sa]))]
+    hit = (np.take(box[0], pa) <= np.take(box[2], pb)) & (np.take(box[0], pb) <= np.take(box[2], pa))
+    hit &= (np.take(box[1], pa) <= np.take(box[3], pb)) & (np.take(box[1], pb) <= np.take(box[3], pa))
     pa, pb = pa[hit], pb[hit]
+    # which unions an entry counts for: both sides (always) and side s when the polygon's face
+    # and clipper and the covering prism are all on side s
+    pure = np.where(side[owner] == side[clipper], side[owner], -1)
     # interval of every edge of a inside b: Liang-Barsky against b's active lines, dense per
     # bucket of pairs of similar (vertex count of a, active line count of b); polygons are
-    # padded by repeating vertex 0 (zero-length edges, dropped), line lists by void lines
+    # padded by repeating vertex 0 (zero-length edges, dropped)
     z_pad = np.where(valid, z, z[:, :1])
-    act_ok = np.arange(n_a)[None, :] < n_act[:, None]
-    act_lines = np.where(act_ok, act_lines, 0.0)
-    act_off = np.where(act_ok, act_off, 1.0)
     ca, nb = cnt[pa], n_act[pb]
     key = np.minimum(ca, 7) * (_NF + 1) + np.where(nb > 4, _NF, nb)
     order = np.argsort(key, kind="stable")
     pa, pb, ca, nb, key = pa[order], pb[order], ca[order], nb[order], key[order]
     bounds = np.flatnonzero(np.diff(key)) + 1
-    e_a, e_b, e_t, e_lo, e_hi = [], [], [], [], []
+    q_edge, e_lo, e_hi, e_var = [], [], [], []
     groups = zip(np.r_[0, bounds], np.r_[bounds, len(key)]) if len(key) else ()
     with np.errstate(divide="ignore", invalid="ignore"):
         for lo_i, hi_i in groups:
@@ -428,30 +427,25 @@ def _covered_areas(
                 tc = s0 / (s0 - s1)
                 g_lo = np.where(out0, np.where(out1, 2.0, tc), 0.0).max(axis=2)
                 g_hi = np.where(out1 & ~out0, tc, 1.0).min(axis=2)
-            e_a.append(np.repeat(g_a, n_v))
-            e_b.append(np.repeat(g_b, n_v))
-            e_t.append(np.tile(np.arange(n_v), len(g_a)))
-            e_lo.append(g_lo.ravel())
-            e_hi.append(g_hi.ravel())
-    empty_i = np.zeros(0, dtype=np.int64)
-    e_a, e_b, e_t = (np.concatenate(x) if x else empty_i for x in (e_a, e_b, e_t))
-    e_lo, e_hi = (np.concatenate(x) if x else np.zeros(0) for x in (e_lo, e_hi))
-    e_in = e_t < cnt[e_a]
-    e_t = np.where(e_in, e_t, 0)
-    tie = (lab[e_a, e_t] < _NV) & (clipper[e_b] > clipper[e_a])
-    ok = (e_hi > e_lo) & ~tie & e_in
-    e_a, e_b, e_t, e_lo, e_hi = e_a[ok], e_b[ok], e_t[ok], e_lo[ok], e_hi[ok]
-    q_edge = e_a * width + e_t
-    # union of the covered intervals per edge, for each variant
-    row_side = side[owner]
-    row_in = {0: (row_side == 0) & (side[clipper] == 0), 1: (row_side == 1) & (side[clipper] == 1)}
-    row_in[2] = np.ones(n_rows, dtype=bool)
-    k_side = side[clipper[e_b]]
-    masks = [(k_side == 0) & row_in[0][e_a], (k_side == 1) & row_in[1][e_a], np.ones(len(e_a), dtype=bool)]
+            k_a, k_b = np.take(clipper, g_a), np.take(clipper, g_b)
+            ok = (g_hi > g_lo) & (idx[None, :n_v] < np.take(cnt, g_a)[:, None])
+            ok &= ~((np.take(lab, g_a, axis=0)[:, :n_v] < _NV) & (k_b > k_a)[:, None])  # face-boundary tie rule
+            rr, tt = np.nonzero(ok)
+            q_edge.append(g_a[rr] * width + tt)
+            e_lo.append(g_lo[rr, tt])
+            e_hi.append(g_hi[rr, tt])
+            e_var.append(np.where(np.take(pure, g_a[rr]) == np.take(side, k_b[rr]), np.take(side, k_b[rr]), -1))
+    q_edge = np.concatenate(q_edge) if q_edge else np.zeros(0, dtype=np.int64)
+    e_lo, e_hi, e_var = (np.concatenate(x) if x else np.zeros(0) for x in (e_lo, e_hi, e_var))
+    # union of the covered intervals per edge, for each union
+    masks = [e_var == 0, e_var == 1, np.ones(len(q_edge), dtype=bool)]
     covs = _union_lengths(q_edge, e_lo, e_hi, masks, n_rows * width)
+    green = green * (cnt >= 3)[:, None]
     result = {}
     for variant, cov in enumerate(covs):
-        contrib = (green * (1.0 - cov.reshape(n_rows, width))).sum(axis=1) * row_in[variant]
+        contrib = (green * (1.0 - cov.reshape(n_rows, width))).sum(axis=1)
+        if variant < 2:
+            contrib = contrib * (pure == variant)
         result[variant] = np.bincount(face_id, weights=contrib, minlength=m * _NF).reshape(m, _NF)
     return result
 

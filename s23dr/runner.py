@@ -125,7 +125,7 @@ class RunSummary:
     mean_hss: float | None
     mean_f1: float | None
     mean_iou: float | None
-    wall_seconds: float
+    wall_seconds: float  # of this loop (not counting time before it, e.g. making data)
     data_error: str | None = None  # why reading the rows stopped early, if it did
 
 
@@ -323,7 +323,8 @@ class _Loop:
         self.cfg = config
         self.workers = max(1, int(config.workers))
         self.max_inflight = config.max_inflight or 2 * self.workers
-        self.start = config.start if config.start is not None else time.monotonic()
+        self.began = time.monotonic()
+        self.start = config.start if config.start is not None else self.began
         self.deadline = config.guard.deadline(self.start)
         self.stats = _Stats()
         self.inflight: deque[_Slot] = deque()
@@ -552,7 +553,7 @@ class _Loop:
         return RunSummary(
             n=s.n, by_method=dict(s.by_method), n_failed=s.n_failed, n_scored=len(s.scores),
             mean_hss=s.mean("hss"), mean_f1=s.mean("f1"), mean_iou=s.mean("iou"),
-            wall_seconds=time.monotonic() - self.start, data_error=self.data_error,
+            wall_seconds=time.monotonic() - self.began, data_error=self.data_error,
         )
 
 

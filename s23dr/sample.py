@@ -126,6 +126,8 @@ class Scene:
 
 def _scene_from_row(row: Mapping[str, Any]) -> Scene:
     order_id = str(row.get("order_id", "<no order_id>"))
+    if "__error__" in row:  # a sample s23dr.data could not decode (an error row)
+        raise SceneError(order_id, str(row["__error__"]))
 
     def fail(problem: str) -> SceneError:
         return SceneError(order_id, problem)

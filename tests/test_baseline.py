@@ -87,13 +87,17 @@ def test_merge_equals_official() -> None:
 
 
 def test_scores_match_official(synth_row) -> None:
-    ours, theirs = [], []
+    ours, theirs, same = [], [], 0
     for seed, variant in ROWS:
         row = synth_row(seed, variant, SIZE)
         scene = Scene.from_row(row)
-        ours.append(score(predict(scene), scene.gt)[0])
-        theirs.append(score(_official(row), scene.gt)[0])
+        mine, official = predict(scene), _official(row)
+        ours.append(score(mine, scene.gt)[0])
+        theirs.append(score(official, scene.gt)[0])
+        same += mine.vertices.shape == official.vertices.shape and np.allclose(
+            np.sort(mine.vertices, axis=0), np.sort(official.vertices, axis=0), atol=1e-4)
     assert abs(np.mean(ours) - np.mean(theirs)) <= 0.05, (ours, theirs)
+    assert same >= len(ROWS) - 1  # the same wireframes, not only similar scores
 
 
 @pytest.mark.parametrize("params", [Params(), ALL_ON], ids=["default", "all-switches"])

@@ -362,9 +362,100 @@ def test_foreign_layout_is_mapped(tmp_path):
 def test_unmappable_members_name_the_member(tmp_path, members, message):
     png = _png(Image.new("RGB", (4, 3)))
     _tar(tmp_path / "bad.tar", {k: png if v == "PNG" else v for k, v in members.items()})
-    with pytest.raises(DataError) as err:
-        list(data.iter_rows(tmp_path / "bad.tar"))
-    assert message in str(err.value) and "bad.tar" in str(err.value)
+    (row,) = list(data.iter_rows(tmp_path / "bad.tar"))  # an error row, not an exception
+    assert set(row) == {"order_id", data.ERROR_KEY}
+    assert message in row[data.ERROR_KEY] and "bad.tar" in row[data.ERROR_KEY]
+    with pytest.raises(DataError) as err:  # decoding the sample directly still raises
+        data.row_at(tmp_path / "bad.tar", 0)
+    assert message in str(err.value)
+
+
+# --------------------------------------------------------------------------- bad samples, counting
+
+def _rewrite_tar(src, dst, edit) -> None:
+    """Copy a tar, passing each member's ``(name, bytes)`` through ``edit`` (None drops it)."""
+    with tarfile.open(src) as tin, tarfile.open(dst, "w", format=tarfile.USTAR_FORMAT) as tout:
+        for info in tin.getmembers():
+            got = edit(info.name, tin.extractfile(info).read())
+            if got is None:
+                continue
+            name, blob = got
+            new = tarfile.TarInfo(name)
+            new.size = len(blob)
+            tout.addfile(new, io.BytesIO(blob))
+
+
+def _shards_with_bad_sample(tmp_path):
+    """Two shards (2 + 1 samples); the 2nd sample's first gestalt PNG is garbage; the 3rd is fine."""
+    paths = write(tmp_path, rows()[:3], name="src")
+    bad_id = rows()[1]["order_id"]
+    out = tmp_path / "bad"
+    out.mkdir()
+    _rewrite_tar(paths[0], out / paths[0].name,
+                 lambda n, b: (n, b"not a png") if n == f"{bad_id}.gestalt.00.png" else (n, b))
+    _rewrite_tar(paths[1], out / paths[1].name, lambda n, b: (n, b))
+    return out, bad_id
+
+
+def test_bad_sample_gives_an_error_row_and_the_stream_goes_on(tmp_path, caplog):
+    from s23dr.sample import Scene, SceneError
+
+    folder, bad_id = _shards_with_bad_sample(tmp_path)
+    with caplog.at_level("ERROR", logger="s23dr.data"):
+        back = list(data.iter_rows(folder))
+    assert [r["order_id"] for r in back] == [r["order_id"] for r in rows()[:3]]
+    err = back[1]
+    assert set(err) == {"order_id", data.ERROR_KEY, "wf_vertices", "wf_edges", "wf_classifications"}
+    assert f"cannot decode member {bad_id}.gestalt.00.png" in err[data.ERROR_KEY]
+    assert err["wf_edges"] == rows()[1]["wf_edges"]  # the GT survives: the scene still scores (0)
+    assert bad_id in caplog.text and "cannot decode member" in caplog.text
+    assert_rows_equal(rows()[0], back[0])
+    assert_rows_equal(rows()[2], back[2])
+    with pytest.raises(SceneError) as exc:
+        Scene.from_row(err)
+    assert exc.value.order_id == bad_id and "cannot decode member" in str(exc.value)
+    Scene.from_row(back[2])  # the good ones decode
+    # the datasets path yields the same rows
+    assert [r["order_id"] for r in data.load(folder)] == [r["order_id"] for r in back]
+    assert data.count(folder) == 3
+
+
+def test_error_row_for_a_repeated_member_and_an_unsafe_order_id(tmp_path):
+    row = dict(rows()[0], order_id="a b")  # stored under the key sample00000000
+    (path,) = write(tmp_path, [row, rows()[2]], name="src")
+    # the first sample's members, one of them again, then the second sample
+    with tarfile.open(path) as tin:
+        infos = tin.getmembers()
+        blobs = {i.name: tin.extractfile(i).read() for i in infos}
+    first = [i.name for i in infos if i.name.startswith("sample00000000.")]
+    members = [(n, blobs[n]) for n in first] + [(first[0], blobs[first[0]])]
+    members += [(i.name, blobs[i.name]) for i in infos if i.name not in first]
+    with tarfile.open(tmp_path / "dup.tar", "w") as tar:
+        for n, b in members:
+            info = tarfile.TarInfo(n)
+            info.size = len(b)
+            tar.addfile(info, io.BytesIO(b))
+    back = list(data.iter_rows(tmp_path / "dup.tar"))
+    assert [r["order_id"] for r in back] == ["a b", rows()[2]["order_id"]]  # order_id from meta.json
+    assert "appears twice" in back[0][data.ERROR_KEY] and data.ERROR_KEY not in back[1]
+    assert data.count(tmp_path / "dup.tar") == 2
+
+
+def test_count_reads_headers_only(tmp_path, monkeypatch):
+    write(tmp_path, rows(), shard_size=3)  # 3 + 1
+    assert data.count(tmp_path / "shards") == 4
+    assert data.count(tmp_path / "shards" / "shard-00000.tar") == 3
+    assert data.count(str(tmp_path / "shards" / "*.tar")) == 4
+    # foreign layout: keys with folders, skipped members
+    png = _png(Image.new("RGB", (4, 3)))
+    _tar(tmp_path / "f.tar", {"a/1.meta.json": b"{}", "a/1.gestalt.0.png": png, "a/.hidden.txt": b"",
+                              "b/1.meta.json": b"{}", "README": b"x", "b/2.meta.json": b"{}"})
+    assert data.count(tmp_path / "f.tar") == len(list(data.iter_rows(tmp_path / "f.tar"))) == 3
+    monkeypatch.setattr(data, "decode_sample", lambda *a, **k: pytest.fail("count decoded a sample"))
+    monkeypatch.setattr(data, "_decode_value", lambda *a, **k: pytest.fail("count decoded a member"))
+    assert data.count(tmp_path / "shards") == 4
+    with pytest.raises(DataError, match="hub dataset id"):
+        data.count("owner/name-that-is-not-a-path")
 
 
 # --------------------------------------------------------------------------- real generator

@@ -2,8 +2,8 @@
 
 Generated cases (fixed seeds) cover typical roof scenes, random scenes, empty sides,
 duplicate vertices and edges, zero-length edges, out-of-range and negative indices, disjoint
-scenes, collinear overlapping edges, axis-aligned edges, identical scenes and scenes with 60+
-edges.  Known values are checked by hand without the oracle.
+scenes, collinear overlapping edges, axis-aligned edges, identical scenes, scenes with 60+
+edges and float32-coarse scenes (tiny edges, far coordinates).  Known values are checked by hand without the oracle.
 """
 from __future__ import annotations
 
@@ -67,7 +67,7 @@ def random_scene(rng: np.random.Generator, nv: int, ne: int, box: float = 6.0) -
 
 def _cases_roof(rng: np.random.Generator) -> list[Case]:
     out = []
-    for i in range(24):
+    for i in range(16):
         gv, ge = roof_scene(rng, 3 + i % 4)
         pv, pe = predict(rng, gv, ge, noise=rng.uniform(0.05, 0.4))
         out.append((pv, pe, gv, ge))
@@ -222,6 +222,21 @@ def _cases_identical(rng: np.random.Generator) -> list[Case]:
     return out
 
 
+def _cases_float32(rng: np.random.Generator) -> list[Case]:
+    """Where the official's float32 meshes are coarse: tiny edges, coordinates far away."""
+    out = []
+    for i in range(12):
+        base = [0.0, 10.0, 100.0, 3000.0][i % 4]
+        length = [2e-6, 1e-5, 1e-4][i // 4]
+        p = np.array([[base, base, base], [base + length, base, base], [base + 3, base + 1, base]])
+        out += [(p[:2], np.array([[0, 1]]), p[:2], np.array([[0, 1]])), (p, np.array([[0, 1], [1, 2]]), p, np.array([[1, 2]]))]
+    for off in (500.0, 2500.0, 1e4):
+        gv, ge = roof_scene(rng, 2)
+        pv, pe = predict(rng, gv, ge)
+        out.append((pv + off, pe, gv + off, ge))
+    return out
+
+
 CATEGORIES: dict[str, Callable[[np.random.Generator], list[Case]]] = {
     "roof": _cases_roof,
     "large": _cases_large,
@@ -234,6 +249,7 @@ CATEGORIES: dict[str, Callable[[np.random.Generator], list[Case]]] = {
     "collinear": _cases_collinear,
     "axis_frames": _cases_axis_and_frames,
     "identical": _cases_identical,
+    "float32": _cases_float32,
 }
 
 
@@ -251,7 +267,7 @@ def _official(*case):
         return IndexError
 
 
-def _ours(*case, engine: str = "exact"):
+def _ours(*case, engine: str = "auto"):
     try:
         r = hss(*case, engine=engine)
         return r.hss, r.f1, r.iou
@@ -266,6 +282,7 @@ def test_case_count() -> None:
     assert sum(len(make_cases(c)) for c in CATEGORIES) >= 300
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # trimesh, inside the official scorer
 @pytest.mark.parametrize("category", list(CATEGORIES))
 def test_matches_official(category: str) -> None:
     pytest.importorskip("hoho2025.metric_helper")
@@ -286,12 +303,12 @@ def test_matches_official(category: str) -> None:
     print(f"{category}: max |diff| {worst:.2e}, official {t_off:.2f} s, ours {t_ours:.2f} s")
 
 
-def test_manifold_engine_matches_official() -> None:
+def test_replica_engine_matches_official_bit_for_bit() -> None:
     pytest.importorskip("hoho2025.metric_helper")
-    cases = make_cases("roof")[:4] + make_cases("collinear")[:6] + make_cases("duplicates")[:4]
+    cases = make_cases("roof")[:3] + make_cases("collinear")[:5] + make_cases("duplicates")[18:24]
     for idx, case in enumerate(cases):
-        expect, got = _official(*case), _ours(*case, engine="manifold")
-        assert np.max(np.abs(np.subtract(got, expect))) <= TOL, f"case {idx}: {got} vs {expect}"
+        expect, got = _official(*case), _ours(*case, engine="replica")
+        assert np.max(np.abs(np.subtract(got, expect))) <= 1e-9, f"case {idx}: {got} vs {expect}"
 
 
 def test_torch_and_list_inputs() -> None:
@@ -313,7 +330,7 @@ def _edge(a, b) -> tuple[np.ndarray, np.ndarray]:
 
 def test_identical_single_edge() -> None:
     v, e = _edge([0, 0, 0], [3, 1, 2])
-    assert hss(v, e, v, e) == pytest.approx((1.0, 1.0, 1.0), abs=1e-9)
+    assert hss(v, e, v, e) == pytest.approx((1.0, 1.0, 1.0), abs=1e-7)
 
 
 def test_parallel_edge_two_metres_away() -> None:

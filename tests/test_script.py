@@ -152,3 +152,51 @@ def test_default_method_follows_the_weights(tmp_path, monkeypatch):
     assert script.default_method(tmp_path) == "pointnet"
     monkeypatch.setattr("s23dr.methods.available", lambda: ["baseline"])
     assert script.default_method(tmp_path) == "baseline-tuned"
+
+
+def _corrupt_member(shard: Path, member: str) -> None:
+    """Rewrite ``shard`` in place with ``member``'s bytes replaced by garbage."""
+    import io
+    import tarfile
+
+    with tarfile.open(shard) as tar:
+        items = [(i.name, tar.extractfile(i).read()) for i in tar.getmembers()]
+    assert member in dict(items)
+    with tarfile.open(shard, "w", format=tarfile.USTAR_FORMAT) as tar:
+        for name, blob in items:
+            blob = b"garbage" if name == member else blob
+            info = tarfile.TarInfo(name)
+            info.size = len(blob)
+            tar.addfile(info, io.BytesIO(blob))
+
+
+def test_a_sample_that_cannot_be_decoded_gets_the_empty_solution_and_the_run_goes_on(tmp_path):
+    data = rows(range(4))
+    paths = write_shards(data, tmp_path / "shards", shard_size=2)
+    bad = data[1]["order_id"]
+    _corrupt_member(paths[0], f"{bad}.depth.01.png")
+    out = tmp_path / "sub.parquet"
+    proc = run_script("--data", str(tmp_path / "shards"), "--method", "standin-gt", "--fallback", "none",
+                      "--workers", "2", "--output", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    got = pq.read_table(out).to_pylist()
+    assert [r["order_id"] for r in got] == [r["order_id"] for r in data]  # every sample, in order
+    assert got[1]["wf_edges"] == [[0, 1]] and got[1]["wf_vertices"] == [[0.0, 0.0, 0.0]] * 2
+    assert got[2]["wf_edges"] == data[2]["wf_edges"]  # the samples after it are predicted
+    assert f"cannot decode member {bad}.depth.01.png" in proc.stderr
+    assert "data stopped early" not in proc.stderr
+    assert "4 samples in" in proc.stderr  # counted from the tar headers
+    line = next(l for l in proc.stdout.splitlines() if l.startswith("standin-gt"))
+    assert line.split()[1:3] == ["4", "0.7500"]  # its GT survived: it scores 0, not skipped
+
+
+def test_count_samples_is_the_data_layer_count(tmp_path, monkeypatch):
+    from s23dr import data as data_mod
+
+    write_shards(rows(range(3)), tmp_path / "shards", shard_size=2)
+    script = _script()
+    assert script.count_samples(str(tmp_path / "shards")) == data_mod.count(tmp_path / "shards") == 3
+    assert script.count_samples("owner/some-hub-dataset") is None
+    calls = []
+    monkeypatch.setattr(data_mod, "count", lambda source, split=None: calls.append(source) or 7)
+    assert script.count_samples(str(tmp_path / "shards")) == 7 and calls  # no copy of its own

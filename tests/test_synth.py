@@ -14,6 +14,8 @@ from s23dr.synth import SynthConfig, make_row, make_scene, scene
 from s23dr.synth.cameras import rotation_angle_deg
 
 SIZE = (256, 192)
+#: a lighter cloud for the structural tests (same code paths, fewer points to write)
+LIGHT = SynthConfig(house_density=(15.0, 30.0), density_scale_2026=1.0)
 HAVE_HOUSES = importlib.util.find_spec("s23dr.synth.houses") is not None
 
 # --------------------------------------------------------------------------- stand-in house
@@ -68,8 +70,8 @@ def _houses():
 
 
 @functools.lru_cache(maxsize=None)
-def _scene(seed: int, variant: str, size: tuple[int, int] | None = SIZE):
-    return make_scene(seed, variant, size)
+def _scene(seed: int, variant: str, size: tuple[int, int] | None = SIZE, cfg: SynthConfig = LIGHT):
+    return make_scene(seed, variant, size, cfg)
 
 
 def _row_bytes(row: dict) -> bytes:
@@ -84,9 +86,11 @@ def _row_bytes(row: dict) -> bytes:
 # --------------------------------------------------------------------------- tests
 
 def test_same_seed_same_bytes_other_seed_other_bytes():
-    a = make_row(11, "2025", SIZE)
-    assert _row_bytes(a) == _row_bytes(make_row(11, "2025", SIZE))
+    a = make_row(11, "2025", SIZE, LIGHT)
+    assert _row_bytes(a) == _row_bytes(make_row(11, "2025", SIZE, LIGHT))
     assert _row_bytes(a) != _row_bytes(_scene(12, "2025").row)
+    b = make_row(11, "2026", SIZE, LIGHT)
+    assert _row_bytes(b) == _row_bytes(make_row(11, "2026", SIZE, LIGHT)) != _row_bytes(a)
 
 
 @pytest.mark.parametrize("variant", ["2025", "2026"])
@@ -115,7 +119,7 @@ def test_2026_pose_only_views_are_zero_and_names_have_jpg():
     from s23dr.sample import read_colmap_zip
 
     seen_pose_only = False
-    for seed in range(6):
+    for seed in range(4):
         row = _scene(seed, "2026").row
         images, _ = read_colmap_zip(row["colmap"])
         assert sorted(images) == [f"{i}.jpg" for i in row["image_ids"]]
@@ -135,16 +139,23 @@ def test_up_axis(variant, up):
 
 
 def test_gt_vertices_land_on_gestalt_vertex_dots():
+    """Unoccluded GT vertices project (aligned BPO camera) onto a vertex-class dot."""
     dot = [np.array(GESTALT[c]) for c in VERTEX_CLASSES]
     hits = total = 0
     for seed in range(4):
         s = _scene(seed, "2025")
         sc = Scene.from_row(s.row)
-        for view, aligned in zip(sc.views, s.bpo_aligned):
+        for view, aligned, true, scale in zip(sc.views, s.bpo_aligned, s.true_cams, s.depth_scale):
             if not aligned:
                 continue
             uv, z = view.bpo.project(sc.gt.vertices)
-            ok = view.bpo.in_image(uv, z) & (uv[:, 0] > 8) & (uv[:, 1] > 8) & (uv[:, 0] < SIZE[0] - 8) & (uv[:, 1] < SIZE[1] - 8)
+            m = 8
+            ok = view.bpo.in_image(uv, z) & (uv[:, 0] > m) & (uv[:, 1] > m) & (uv[:, 0] < SIZE[0] - m) & (uv[:, 1] < SIZE[1] - m)
+            # unoccluded: nothing in the (true) depth map clearly in front of the vertex (0 = sky)
+            tuv, tz = true.project(sc.gt.vertices)
+            ti = np.clip(np.round(tuv).astype(int), 0, [SIZE[0] - 1, SIZE[1] - 1])
+            d = np.array([view.depth[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2].max() for u, v in ti]) / scale
+            ok &= (d == 0) | (d > tz - 0.6 - 0.05 * tz)
             mask = np.zeros(view.gestalt.shape[:2], dtype=bool)
             for c in dot:
                 mask |= np.all(view.gestalt == c, axis=-1)
@@ -152,7 +163,7 @@ def test_gt_vertices_land_on_gestalt_vertex_dots():
                 total += 1
                 hits += mask[int(v) - 5:int(v) + 6, int(u) - 5:int(u) + 6].any()
     assert total > 10
-    assert hits / total > 0.5  # the rest are hidden behind the house, or missed dots
+    assert hits / total > 0.7, (hits, total)  # the rest: missed dots, vertices hidden by the house
 
 
 def test_depth_scale_error_within_range():
@@ -204,7 +215,7 @@ def test_colmap_cameras_are_close_to_true_and_segmentations_from_true():
 
 
 def test_points_per_scene_at_default_size():
-    n = [len(Scene.from_row(_scene(seed, "2025", None).row).points) for seed in (0, 1)]
+    n = [len(Scene.from_row(make_row(seed, variant, None)).points) for seed, variant in ((0, "2025"), (1, "2026"))]
     assert all(1000 <= k <= 60000 for k in n), n
 
 

@@ -73,10 +73,13 @@ def test_dormers_and_special_classes():
     seen = set()
     for h in _houses(60, 11):
         seen |= set(h.wf_classes.tolist())
-    for name in ("eave", "rake", "ridge", "hip", "valley", "flashing", "step_flashing",
-                 "transition_line"):
+    for name in ("eave", "rake", "ridge", "hip", "valley", "flashing", "step_flashing"):
         assert EDGE_CLASSES[name] in seen, name
     barn = random_house(np.random.default_rng(5), footprint="rect", roof="gambrel", dormers=False)
+    n_ridge = int((barn.wf_classes == EDGE_CLASSES["ridge"]).sum())
+    assert n_ridge >= 3  # ridge + both slope changes, as the real 2026 barn is labelled
+    cfg = HouseConfig(gambrel_break_class="transition_line")
+    barn = random_house(np.random.default_rng(5), cfg, footprint="rect", roof="gambrel", dormers=False)
     assert EDGE_CLASSES["transition_line"] in barn.wf_classes
     assert EDGE_CLASSES["hip"] not in barn.wf_classes
 

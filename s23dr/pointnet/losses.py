@@ -25,8 +25,8 @@ def vertex_loss(
     beta: float = 1.0,
 ) -> dict[str, Tensor]:
     """Weighted multi-task loss; returns ``loss`` (total) and the unweighted ``class``, ``offset``, ``score``."""
-    is_vertex = is_vertex.to(out.logit.dtype)
-    cls = F.binary_cross_entropy_with_logits(out.logit.float(), is_vertex.float())
+    is_vertex = is_vertex.float()
+    cls = F.binary_cross_entropy_with_logits(out.logit.float(), is_vertex)
     pos = is_vertex > 0.5
     if pos.any():
         pred, gt = out.offset[pos].float(), offset[pos].float()

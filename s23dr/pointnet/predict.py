@@ -7,7 +7,7 @@
 Ablation rows of the paper's Table I (``use_vertex_classifier``, ``use_edge_classifier``):
 
 - ``pointnet-noclass``: "our method": candidate centres as vertices, edges by Gestalt support
-  (the proposals that ``noclass_min_views`` views support), no network;
+  (the proposals whose score reaches ``noclass_min_score``), no network;
 - ``pointnet-vertexclass``: "+ vertex classification": VertexNet filters and refines, edges by
   Gestalt support;
 - ``pointnet``: "+ edge classification": both networks.
@@ -47,7 +47,9 @@ class PipelineConfig:
     apply_offsets: bool = True
     max_offset: float = 2.0  # m: predicted offsets are clipped to the patch half size
     merge_distance: float = 0.5  # m: refined vertices closer than this are merged (greedy, by confidence)
-    noclass_min_views: int = 2  # edges by Gestalt support: views that must support the pair
+    #: edges by Gestalt support (no EdgeNet): proposals with ``score`` (pairs.py) at least this;
+    #: 1.4 is best among 0.9..1.5 on 25 synthetic val scenes of each variant (not in the paper)
+    noclass_min_score: float = 1.4
     drop_isolated: bool = False  # drop vertices without an edge (not in the paper)
     suppress_collinear: bool = True  # drop an edge i-j when kept edges i-k, k-j run along it (not in the paper)
     collinear_dist: float = 0.4  # m: how close k must be to the segment i-j
@@ -164,7 +166,7 @@ class PointNetPipeline:
         if len(props) == 0:
             return np.zeros(0, dtype=bool)
         if not cfg.use_edge_classifier:
-            return props.n_views >= cfg.noclass_min_views
+            return props.score >= cfg.noclass_min_score
         net = self.edge_net
         patches = edge_patches(ctx, vertices[props.pairs[:, 0]], vertices[props.pairs[:, 1]], cfg.edge_patch, rng,
                                n_points=net.conf.n_points)

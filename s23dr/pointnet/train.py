@@ -201,8 +201,9 @@ class PatchDataset(Dataset):
                             self.train if train is None else train, self.rows[rows])
 
     def __getitem__(self, index: int | Sequence[int] | Tensor) -> dict[str, Tensor]:
-        single = isinstance(index, int)
-        idx = torch.as_tensor([index] if single else index, dtype=torch.long)
+        idx = torch.as_tensor(index, dtype=torch.long)
+        single = idx.ndim == 0
+        idx = idx.reshape(-1)
         rows = self.rows[idx]
         t = self.tensors
         pts = t["points"][rows]
@@ -218,6 +219,8 @@ class PatchDataset(Dataset):
             item["is_vertex"], item["offset"] = t["is_vertex"][rows], offset
         else:
             item["label"] = t["label"][rows]
+        if "vertex_class" in t:
+            item["vertex_class"] = t["vertex_class"][rows]
         return {k: v[0] for k, v in item.items()} if single else item
 
 
@@ -457,6 +460,7 @@ def train(
     if resume_from is not None:
         meta = load_header(resume_from)["meta"]
         preset = from_dict(Preset, meta["preset"])  # the run's own config wins over --config
+        log.info("resuming with the checkpoint's config (epochs / overrides from the command line still apply)")
         start_epoch, history = meta["epoch"], meta["history"]
         best = (meta.get("best_val_loss") or float("inf"), meta.get("best_epoch") or 0)
     tconf = preset.train

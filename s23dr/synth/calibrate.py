@@ -109,7 +109,7 @@ def table(records: list[dict], variant: str) -> str:
         ("camera distance max (m)", _fmt_range([r["cam_dist"][1] for r in records]), ""),
         ("dropped planes", _fmt_range(col("dropped_planes"), 0), ""),
         ("edge class mix", mix, real["classes"]),
-        ("house kinds", ", ".join(f"{k} {n}" for k, n in kinds.most_common()), ""),
+        ("house kinds (top 5)", ", ".join(f"{k} {n}" for k, n in kinds.most_common(5)), ""),
         ("s/scene generate | baseline", f"{np.mean(col('t_gen')):.2f} | {np.mean(col('t_pred')):.2f}", ""),
     ]
     w0 = max(len(r[0]) for r in rows)

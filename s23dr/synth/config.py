@@ -39,8 +39,8 @@ class SynthConfig:
     roll_deg: float = 2.0  # std of camera roll
 
     # ------------------------------------------------------------------ COLMAP estimate
-    colmap_pos_sigma: float = 0.03  # camera centre error, per axis
-    colmap_rot_sigma_deg: float = 0.15  # per axis, clipped at colmap_rot_max_deg
+    colmap_pos_sigma: float = 0.04  # camera centre error, per axis
+    colmap_rot_sigma_deg: float = 0.25  # per axis, clipped at colmap_rot_max_deg
     colmap_rot_max_deg: float = 0.45
     colmap_focal_sigma: float = 0.01  # relative
 
@@ -69,13 +69,15 @@ class SynthConfig:
     foundation_prob: float = 0.5  # a concrete band at the foot of the walls (as in the reference)
     foundation_m: Range = (0.15, 0.4)
     vis_tol_m: float = 0.25  # feature visible if its depth <= house z-buffer + tol (+ 3 % of depth)
-    miss_dot_prob: float = 0.08
+    miss_dot_prob: float = 0.12
     miss_stroke_prob: float = 0.08
     occluded_miss_prob: float = 0.4  # a dot / stroke piece hidden by a tree or car is missed
     occluded_jitter_px: float = 6.0  # position error of a dot drawn behind an occluder (1024 px)
-    spurious_blob_rate: float = 1.0  # mean number of spurious small blobs per view
+    spurious_blob_rate: float = 1.5  # mean number of spurious small blobs per view
     gestalt_jitter_px: Range = (0.5, 2.0)  # boundary warp amplitude at 1024 px
     gestalt_erode_prob: float = 0.3
+    dot_jitter_px: float = 2.0  # std of a dot centre around the projected vertex (1024 px)
+    stroke_jitter_px: float = 1.0  # std of stroke end points (1024 px)
 
     # ------------------------------------------------------------------ ADE20K
     ade_jitter_px: Range = (2.0, 6.0)
@@ -95,15 +97,16 @@ class SynthConfig:
 
     # ------------------------------------------------------------------ point cloud
     house_density: Range = (60.0, 160.0)  # candidate points per m^2 of house surface
+    density_scale_2026: float = 1.6  # 2026 clouds are denser (real samples: 15.8k vs 40.3k points)
     ground_density: Range = (0.5, 2.0)
     ground_radius: float = 14.0  # ground points within this distance of the house centre
     tree_density: Range = (2.0, 8.0)
     tree_points_radius: float = 20.0  # farther trees get points with density ~ (radius / distance)^2
-    plane_drop_prob: float = 0.18  # a whole facade / roof plane gets no points
-    region_drops: tuple[int, int] = (0, 3)  # spherical holes in the cloud
+    plane_drop_prob: float = 0.25  # a whole facade / roof plane gets no points
+    region_drops: tuple[int, int] = (1, 4)  # spherical holes in the cloud
     region_drop_radius: Range = (1.5, 4.0)
     plane_density_sigma: float = 0.7  # log-normal density multiplier per plane
-    point_noise: Range = (0.015, 0.05)  # std, metres
+    point_noise: Range = (0.02, 0.06)  # std, metres
     outlier_frac: Range = (0.01, 0.05)
     obs_drop_prob: float = 0.25  # an observation of a visible point is missing
     #: (no match, full rate): viewing angles to the surface normal; in between the

@@ -111,7 +111,7 @@ class HouseConfig:
         ("concrete", 0.05), ("other_wall", 0.1))
     wing_material_change_prob: float = 0.3
     chimney_part: str = "other_wall"
-    gambrel_break_class: str = "transition_line"  # class of the gambrel slope change
+    gambrel_break_class: str = "ridge"  # class of the gambrel slope change (the real 2026 barn labels it ridge)
     opening_offset: float = 0.02                 # windows/doors in front of the wall
     max_tries: int = 12
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..geometry import Camera
 from .config import SynthConfig
-from .render import FAR, NEAR, Buffers, Environment, Mesh, _ground_label, GRASS, EARTH, ROAD, SIDEWALK
+from .render import FAR, NEAR, Buffers, Environment, Mesh, ground_label, GRASS, EARTH, ROAD, SIDEWALK
 
 #: relative point density per Gestalt part (texture-poor surfaces get few points)
 PART_DENSITY: dict[str, float] = {
@@ -89,26 +89,36 @@ def _material(part: str) -> str:
 
 def _visibility(cams: list[Camera], bufs: list[Buffers], pts: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, V) masks: unoccluded in the full-scene z-buffer of each true camera, and |cos| of the
-    viewing angle to the surface normal (1 where the normal is NaN: no preferred direction)."""
+    viewing angle to the surface normal (1 where the normal is NaN: no preferred direction).
+    Points on back faces (normal away from the camera) are culled before projecting."""
     vis = np.zeros((len(pts), len(cams)), dtype=bool)
-    cos = np.ones((len(pts), len(cams)))
+    cos = np.ones((len(pts), len(cams)), dtype=np.float32)
     has_n = ~np.isnan(normals[:, 0])
+    p32 = pts.astype(np.float32)
+    n32 = np.nan_to_num(normals).astype(np.float32)
     for j, (cam, buf) in enumerate(zip(cams, bufs)):
-        uv, z = cam.project(pts)
+        ray = cam.center.astype(np.float32)[None] - p32
+        dist = np.sqrt((ray * ray).sum(1))
+        c = (ray * n32).sum(1) / (dist + 1e-6)
+        front = ~has_n | (c > 0.02)
+        idx = np.flatnonzero(front)
+        P = (cam.K @ np.column_stack([cam.R, cam.t.reshape(3, 1)])).astype(np.float32)
+        uvw = p32[idx] @ P[:, :3].T + P[:, 3]
+        z = uvw[:, 2]
         ok = z > NEAR
-        ui = np.round(np.nan_to_num(uv[:, 0], nan=-1)).astype(np.int64)
-        vi = np.round(np.nan_to_num(uv[:, 1], nan=-1)).astype(np.int64)
+        zs = np.where(ok, z, 1.0)
+        ui = np.round(uvw[:, 0] / zs).astype(np.int64)
+        vi = np.round(uvw[:, 1] / zs).astype(np.int64)
         ok &= (ui >= 0) & (ui < cam.width) & (vi >= 0) & (vi < cam.height)
-        zb = np.full(len(pts), -1.0)
+        zb = np.full(len(idx), -1.0, dtype=np.float32)
         zb[ok] = buf.z[vi[ok], ui[ok]]
-        vis[:, j] = ok & (z <= zb * 1.02 + 0.1) & (zb < FAR / 2)
-        ray = cam.center[None] - pts[has_n]
-        cos[has_n, j] = np.abs((ray * normals[has_n]).sum(1)) / (np.linalg.norm(ray, axis=1) + 1e-12)
+        vis[idx, j] = ok & (z <= zb * 1.02 + 0.1) & (zb < FAR / 2)
+        cos[has_n, j] = np.abs(c[has_n])
     return vis, cos
 
 
 def make_cloud(rng: np.random.Generator, mesh: Mesh, env: Environment, true_cams: list[Camera],
-               est_cams: list[Camera], bufs: list[Buffers], cfg: SynthConfig) -> Cloud:
+               est_cams: list[Camera], bufs: list[Buffers], cfg: SynthConfig, density_scale: float = 1.0) -> Cloud:
     """Sample, filter and corrupt the sparse cloud; returns it with its 2D tracks."""
     tri = mesh.vertices[mesh.faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -135,7 +145,7 @@ def make_cloud(rng: np.random.Generator, mesh: Mesh, env: Environment, true_cams
     plane_mult[keep_drop] = 0.0
     dens = np.array([PART_DENSITY.get(p, 0.7) for p in parts]) * plane_mult[plane]
     weights = area * dens
-    n_house = rng.poisson(weights.sum() * rng.uniform(*cfg.house_density))
+    n_house = rng.poisson(weights.sum() * rng.uniform(*cfg.house_density) * density_scale)
     pts_h, f_h = _sample_triangles(rng, tri, weights, int(n_house))
     # spherical holes
     lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
@@ -159,7 +169,7 @@ def make_cloud(rng: np.random.Generator, mesh: Mesh, env: Environment, true_cams
     pts_g = np.column_stack([centre[0] + rr * np.cos(th), centre[1] + rr * np.sin(th), np.zeros(n_g)])
     outside = ~((pts_g[:, 0] > lo[0]) & (pts_g[:, 0] < hi[0]) & (pts_g[:, 1] > lo[1]) & (pts_g[:, 1] < hi[1]))
     pts_g = pts_g[outside]
-    glab = _ground_label(pts_g[:, 0], pts_g[:, 1], env)
+    glab = ground_label(pts_g[:, 0], pts_g[:, 1], env)
     col_g = np.array([GROUND_COLOURS.get(int(g), GROUND_COLOURS[GRASS]) for g in glab], dtype=np.float64).reshape(-1, 3)
 
     # tree crowns (ellipsoid surfaces) and car boxes

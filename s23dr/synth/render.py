@@ -234,7 +234,8 @@ def _box_hit(o: np.ndarray, d: Rays, car: np.ndarray) -> np.ndarray:
     return np.where((tmax >= tmin) & (tmin > NEAR), tmin, np.float32(FAR))
 
 
-def _ground_label(x: np.ndarray, y: np.ndarray, env: Environment) -> np.ndarray:
+def ground_label(x: np.ndarray, y: np.ndarray, env: Environment) -> np.ndarray:
+    """Scene label of ground points (x, y): base class, patches, street, sidewalk, driveway."""
     lab = np.full(x.shape, env.ground, dtype=np.uint8)
     fx, fy, px, py = env.earth_patches
     patches = np.sin(fx * x + px) * np.sin(fy * y + py) > 0.75
@@ -263,7 +264,7 @@ def render_buffers(cam: Camera, mesh: Mesh, env: Environment) -> Buffers:
         z = np.where(dz < -1e-9, np.float32(-o[2]) / dz, np.float32(FAR)).astype(np.float32)
     label = np.zeros((h, w), dtype=np.uint8)
     g = z < FAR
-    label[g] = _ground_label(o[0] + z[g] * d[0][g], o[1] + z[g] * d[1][g], env)
+    label[g] = ground_label(o[0] + z[g] * d[0][g], o[1] + z[g] * d[1][g], env)
     # objects: tree crowns and trunks, shrubs, cars; each ray-cast over its own pixel window
     objects: list[tuple[int, np.ndarray, np.ndarray, Callable]] = []
     for x, y, zc, r, hc, rt in env.trees:
@@ -380,11 +381,12 @@ def gestalt_image(rng: np.random.Generator, cam: Camera, buf: Buffers, mesh: Mes
     tol = cfg.vis_tol_m
     thick = max(1, int(round(rng.uniform(*cfg.stroke_px) * px)))
     radius = max(2, int(round(rng.uniform(*cfg.dot_radius_px) * px)))
-    jit = 0.6 * px
+    jit = cfg.dot_jitter_px * px
+    sjit = cfg.stroke_jitter_px * px
 
     def line(p, q, cls):
-        p = np.round(p + rng.normal(0, jit, 2)).astype(int)
-        q = np.round(q + rng.normal(0, jit, 2)).astype(int)
+        p = np.round(p + rng.normal(0, sjit, 2)).astype(int)
+        q = np.round(q + rng.normal(0, sjit, 2)).astype(int)
         cv2.line(lab, tuple(int(c) for c in p), tuple(int(c) for c in q), int(G_INDEX[cls]), thick, cv2.LINE_8)
 
     if rng.random() < cfg.foundation_prob:  # a concrete band at the foot of the walls
@@ -429,7 +431,8 @@ def gestalt_image(rng: np.random.Generator, cam: Camera, buf: Buffers, mesh: Mes
     if len(xs):
         for _ in range(rng.poisson(cfg.spurious_blob_rate)):
             k = rng.integers(len(xs))
-            cls = rng.choice(["apex", "eave_end_point", "window", "roof", "door", "flashing", "trim", "unknown"])
+            cls = rng.choice(["apex", "eave_end_point", "apex", "eave_end_point", "window", "roof", "flashing",
+                              "trim", "unknown"])
             ax = (int(rng.uniform(2, 10) * px) + 1, int(rng.uniform(2, 8) * px) + 1)
             cv2.ellipse(lab, (int(xs[k] + rng.normal(0, 20 * px)), int(ys[k] + rng.normal(0, 20 * px))), ax,
                         float(rng.uniform(0, 180)), 0, 360, int(G_INDEX[cls]), -1)

@@ -206,7 +206,8 @@ def make_scene(seed: int, variant: str = "2025", image_size: tuple[int, int] | N
 
     est = camlib.colmap_estimates(r_est, true, shared=(variant == "2025"), cfg=cfg)
     bpo, aligned = camlib.bpo_cameras(r_est, est, cfg)
-    cloud: Cloud = make_cloud(r_cloud, mesh, env, true, est, bufs, cfg)
+    cloud: Cloud = make_cloud(r_cloud, mesh, env, true, est, bufs, cfg,
+                              density_scale=cfg.density_scale_2026 if variant == "2026" else 1.0)
     rng = r_world
 
     # world frame: axis convention, random yaw about up, random offset

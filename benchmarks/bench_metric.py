@@ -1,0 +1,119 @@
+"""Benchmark: ``s23dr.metric.hss`` against the official ``hoho2025.metric_helper.hss``.
+
+Times both implementations on the same generated roof-like scenes (20-40 vertices, 30-60
+edges, in a 20 m box; predictions are the ground truth with vertex noise, dropped and extra
+edges), interleaved scene by scene, and prints per-implementation mean seconds per scene
+(the minimum of ``--repeat`` timings of each scene, robust to load from other processes),
+the speed ratio and the largest difference of the scores.
+
+    python benchmarks/bench_metric.py [--scenes 30] [--seed 0] [--repeat 3]
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+try:
+    from s23dr.metric import hss
+except ImportError:  # run from a checkout without installing the package
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from s23dr.metric import hss
+
+log = logging.getLogger("bench_metric")
+
+
+def roof_scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """4-6 gable/hip roof blocks (6 vertices, 9 edges each), possibly intersecting."""
+    vs, es = [], []
+    for _ in range(int(rng.integers(4, 7))):
+        w, d = rng.uniform(4, 12), rng.uniform(4, 9)
+        x0, z0 = rng.uniform(0, 20 - w), rng.uniform(0, 20 - d)
+        he = rng.uniform(2.5, 6.0)
+        hr = he + rng.uniform(1.5, 4.0)
+        inset = min(w, d) / 2 if rng.random() < 0.5 else 0.0
+        v = np.array(
+            [[x0, he, z0], [x0 + w, he, z0], [x0 + w, he, z0 + d], [x0, he, z0 + d],
+             [x0 + inset, hr, z0 + d / 2], [x0 + w - inset, hr, z0 + d / 2]]
+        )
+        if rng.random() < 0.5:
+            c = v[:, [0, 2]].mean(axis=0)
+            v[:, [0, 2]] = (v[:, [2, 0]] - c[::-1]) * [1, -1] + c
+        e = np.array([(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (0, 4), (3, 4), (1, 5), (2, 5)])
+        es.append(e + sum(len(x) for x in vs))
+        vs.append(v)
+    v = np.concatenate(vs)
+    return v + rng.normal(0, 0.02, v.shape), np.concatenate(es)
+
+
+def predict(rng: np.random.Generator, v: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """GT with 0.1-0.4 m vertex noise, ~15 % edges dropped, 0-5 spurious (new, distinct) edges."""
+    pv = v + rng.normal(0, rng.uniform(0.1, 0.4), v.shape)
+    pe = e[rng.random(len(e)) > 0.15]
+    have = {tuple(sorted(x)) for x in e.tolist()}
+    extra: list[tuple[int, int]] = []
+    n_extra = int(rng.integers(0, 6))
+    while len(extra) < n_extra:
+        i, j = (int(x) for x in rng.integers(0, len(v), 2))
+        if i != j and tuple(sorted((i, j))) not in have:
+            have.add(tuple(sorted((i, j))))
+            extra.append((i, j))
+    return pv, np.concatenate([pe, np.array(extra, dtype=int).reshape(-1, 2)])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=30)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeat", type=int, default=3, help="timings per scene; the minimum is kept")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    from hoho2025.metric_helper import hss as official_hss
+
+    rng = np.random.default_rng(args.seed)
+    scenes = []
+    for _ in range(args.scenes):
+        gv, ge = roof_scene(rng)
+        scenes.append((*predict(rng, gv, ge), gv, ge))
+    hss(*scenes[0])  # warm up imports and caches
+    official_hss(*scenes[0])
+    impls = (("official", official_hss), ("s23dr", hss))
+    wall = {name: np.full((len(scenes), args.repeat), np.inf) for name, _ in impls}
+    cpu = {name: np.full((len(scenes), args.repeat), np.inf) for name, _ in impls}
+    worst = 0.0
+    for rep in range(args.repeat):
+        for s, case in enumerate(scenes):
+            out = {}
+            for name, fn in impls:  # interleaved, so that load changes hit both alike
+                t_cpu, t_wall = time.process_time(), time.perf_counter()
+                out[name] = fn(*case)
+                wall[name][s, rep] = time.perf_counter() - t_wall
+                cpu[name][s, rep] = time.process_time() - t_cpu
+            diff = np.subtract(tuple(out["s23dr"]), tuple(map(float, out["official"])))
+            worst = max(worst, float(np.max(np.abs(diff))))
+    n_v = [len(c[2]) for c in scenes]
+    n_e = [len(c[3]) for c in scenes]
+    n_p = [len(c[1]) for c in scenes]
+    log.info(
+        "%d scenes: GT %d-%d vertices, %d-%d edges; predictions %d-%d edges; %d repeats (per-scene minimum)",
+        len(scenes), min(n_v), max(n_v), min(n_e), max(n_e), min(n_p), max(n_p), args.repeat,
+    )
+    log.info("%-10s %15s %15s %15s %15s", "impl", "mean wall (s)", "median wall (s)", "max wall (s)", "mean cpu (s)")
+    best_wall = {k: v.min(axis=1) for k, v in wall.items()}
+    best_cpu = {k: v.min(axis=1) for k, v in cpu.items()}
+    for name in wall:
+        w = best_wall[name]
+        log.info("%-10s %15.4f %15.4f %15.4f %15.4f", name, w.mean(), np.median(w), w.max(), best_cpu[name].mean())
+    ratio_wall = best_wall["official"].mean() / best_wall["s23dr"].mean()
+    ratio_cpu = best_cpu["official"].mean() / best_cpu["s23dr"].mean()
+    per_scene = best_wall["official"] / best_wall["s23dr"]
+    log.info("speed ratio official / s23dr: %.2fx wall, %.2fx cpu (per scene: min %.2fx, median %.2fx)", ratio_wall, ratio_cpu, per_scene.min(), np.median(per_scene))
+    log.info("max |difference| in (hss, f1, iou): %.2e", worst)
+
+
+if __name__ == "__main__":
+    main()
