@@ -100,8 +100,10 @@ def compare(args: argparse.Namespace, params: Params) -> None:
     print(f"{len(o)} scenes ({failed} official failures scored as the empty solution)")
     print(f"official: hss {t[:, 0].mean():.4f}  f1 {t[:, 1].mean():.4f}  iou {t[:, 2].mean():.4f}")
     print(f"ours    : hss {o[:, 0].mean():.4f}  f1 {o[:, 1].mean():.4f}  iou {o[:, 2].mean():.4f}")
-    print(f"difference ours - official: mean {d.mean():+.4f}, per-scene |d| max {np.abs(d).max():.4f}, "
-          f"identical scenes {int((np.abs(d) < 1e-9).sum())}/{len(d)}")
+    sem = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+    print(f"difference ours - official: mean {d.mean():+.4f} (s.e. {sem:.4f}), per-scene |d| max "
+          f"{np.abs(d).max():.1e}, identical {int((np.abs(d) < 1e-9).sum())}, better {int((d > 1e-9).sum())}, "
+          f"worse {int((d < -1e-9).sum())} of {len(d)}")
 
 
 def main() -> None:

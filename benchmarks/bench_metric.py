@@ -111,7 +111,10 @@ def main() -> None:
     ratio_wall = best_wall["official"].mean() / best_wall["s23dr"].mean()
     ratio_cpu = best_cpu["official"].mean() / best_cpu["s23dr"].mean()
     per_scene = best_wall["official"] / best_wall["s23dr"]
-    log.info("speed ratio official / s23dr: %.2fx wall, %.2fx cpu (per scene: min %.2fx, median %.2fx)", ratio_wall, ratio_cpu, per_scene.min(), np.median(per_scene))
+    log.info(
+        "speed ratio official / s23dr: %.2fx wall, %.2fx cpu (per scene: min %.2fx, median %.2fx)",
+        ratio_wall, ratio_cpu, per_scene.min(), np.median(per_scene),
+    )
     log.info("max |difference| in (hss, f1, iou): %.2e", worst)
 
 

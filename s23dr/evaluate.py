@@ -294,7 +294,7 @@ def score_submission(
     return {"records": records, "summary": summary, "missing": sorted(missing), "extra": extra}
 
 
-def _map(fn, items: Iterable[Any], workers: int, chunk: int = 64):
+def _map(fn, items: Iterable[Any], workers: int, chunk: int = 64, initializer=None):
     """``map(fn, items)`` in order, over ``workers`` processes, a bounded chunk at a time."""
     if workers <= 1:
         yield from map(fn, items)
@@ -302,7 +302,7 @@ def _map(fn, items: Iterable[Any], workers: int, chunk: int = 64):
     from concurrent.futures import ProcessPoolExecutor
 
     it = iter(items)
-    with ProcessPoolExecutor(workers) as ex:
+    with ProcessPoolExecutor(workers, initializer=initializer) as ex:
         while batch := list(islice(it, chunk * workers)):
             yield from ex.map(fn, batch, chunksize=max(1, len(batch) // (4 * workers)))
 
@@ -425,7 +425,7 @@ def ablation(
         if method not in registered:
             entry.update(status="n/a", reason="not registered")
         elif method in report["unavailable"]:
-            entry.update(status="n/a", reason=report["unavailable"][method])
+            entry.update(status="n/a", reason=_short_reason(method, report["unavailable"][method]))
         else:
             s = report["summary"].get(method, {})
             entry.update(status="ok", reason=None, n=s.get("n", 0), n_failed=s.get("n_failed", 0),
@@ -435,6 +435,14 @@ def ablation(
     report["table"] = table
     report["ratios"] = ablation_ratios(table)
     return report
+
+
+def _short_reason(method: str, reason: str) -> str:
+    """The runner's reason without its ``"METHOD: RuntimeError: cannot create method 'METHOD': "`` prefix."""
+    for prefix in (f"{method}: ", f"RuntimeError: cannot create method {method!r}: "):
+        if reason.startswith(prefix):
+            reason = reason[len(prefix):]
+    return reason
 
 
 def ablation_ratios(table: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -472,7 +480,7 @@ def format_ablation(report: Mapping[str, Any], title: str = "Table I (paper §IV
         ref = f"{paper['hss']:.3f} / {paper['f1']:.3f} / {paper['iou']:.3f}" if paper else ""
         if e["status"] != "ok":
             reason = str(e["reason"])
-            reason = reason if len(reason) <= 90 else reason[:87] + "..."
+            reason = reason if len(reason) <= 120 else reason[:117] + "..."
             lines.append(f"{e['label']:<{lw}} {e['method']:<{mw}} n/a ({reason})")
             continue
         lines.append(
@@ -551,16 +559,18 @@ class _SceneGrid:
         self.index = np.zeros(shape, dtype=np.int64)
         self.wireframes: list[Any] = []
         self.metrics: dict[int, tuple[float, ...]] = {}
+        self._seen: dict[tuple[bytes, bytes, int], int] = {}
+
+    def __getstate__(self) -> dict[str, Any]:  # the lookup table does not travel between processes
+        return {**self.__dict__, "_seen": {}}
 
     def put(self, i: int, j: int, wf) -> None:
-        for k in range(len(self.wireframes) - 1, -1, -1):  # recent ones first: neighbours repeat
-            o = self.wireframes[k]
-            if (o.vertices.shape == wf.vertices.shape and o.edges.shape == wf.edges.shape
-                    and np.array_equal(o.vertices, wf.vertices) and np.array_equal(o.edges, wf.edges)):
-                self.index[i, j] = k
-                return
-        self.index[i, j] = len(self.wireframes)
-        self.wireframes.append(wf)
+        key = (wf.vertices.tobytes(), wf.edges.tobytes(), len(wf.vertices))
+        k = self._seen.get(key)
+        if k is None:
+            k = self._seen[key] = len(self.wireframes)
+            self.wireframes.append(wf)
+        self.index[i, j] = k
 
     def metric(self, i: int, j: int) -> tuple[float, ...]:
         k = int(self.index[i, j])
@@ -696,8 +706,8 @@ def sweep_thresholds(
     if hold not in ("best", "paper"):
         raise ValueError(f"hold must be 'best' or 'paper', not {hold!r}")
     pv, pe = PAPER_THRESHOLDS["vertex"], PAPER_THRESHOLDS["edge"]
-    v_grid = parse_grid(None, pv) if vertex_grid is None else tuple(sorted({*map(float, vertex_grid), pv}))
-    e_grid = parse_grid(None, pe) if edge_grid is None else tuple(sorted({*map(float, edge_grid), pe}))
+    v_grid = parse_grid(None if vertex_grid is None else ",".join(map(str, vertex_grid)), pv)
+    e_grid = parse_grid(None if edge_grid is None else ",".join(map(str, edge_grid)), pe)
     if method not in available():
         return {"status": "n/a", "method": method, "reason": "not registered"}
     j_hold = e_grid.index(pe)
@@ -709,12 +719,17 @@ def sweep_thresholds(
             yield _SweepTask(index, str(oid) if oid is not None else f"<row {index}>", row, method,
                              v_grid, e_grid, j_hold, i_hold)
 
+    from .runner import _init_worker, _ThreadLimit
+
     t0 = time.monotonic()
     results: list[dict[str, Any]] = []
     probe = _Probe(method)
     bar = tqdm(disable=not progress, file=sys.stderr, unit="scene", desc=f"sweep {method}")
+    threads = _ThreadLimit()  # as the runner: one cv2/torch thread per worker process
+    if workers > 1:
+        threads.apply()
     try:
-        for r in _map(_sweep_scene, tasks(), workers, chunk=2):
+        for r in _map(_sweep_scene, tasks(), workers, chunk=2, initializer=_init_worker):
             bar.update(1)
             probe.add(r["failed"], r["reason"])
             if not r.get("no_gt"):
@@ -723,6 +738,7 @@ def sweep_thresholds(
         return {"status": "n/a", "method": method, "reason": exc.reason}
     finally:
         bar.close()
+        threads.restore()
     verdict = probe.verdict()
     if verdict is not None:
         return {"status": "n/a", "method": method, "reason": verdict}

@@ -1,30 +1,40 @@
-"""The S23DR HSS metric, numerically identical to ``hoho2025.metric_helper.hss`` but faster.
+"""The S23DR HSS metric: the numbers of ``hoho2025.metric_helper.hss``, about 5x faster.
 
 ``hss(pred_v, pred_e, gt_v, gt_e)`` returns the harmonic mean of the vertex F1 and the
 edge-volume IoU of one scene (see ``docs/hoho_format.md`` §5).  The official scorer turns
 every edge into a trimesh ``Cylinder(sections=6)`` (a hexagonal prism whose cross-section is
 sheared by the frame that ``get_one_primitive`` builds), unions each side with manifold3d and
-takes the volume IoU.  Mesh booleans dominate its run time, so the default engine here
-(``engine="exact"``) never builds a mesh: it computes the three volumes ``|A|``, ``|B|`` and
-``|A u B|`` of unions of convex prisms exactly, with the divergence theorem
-``V = 1/3 * sum_faces (n . x) * exposed_area(face)``.  The part of a face covered by other
-prisms is a union of convex polygons (Sutherland-Hodgman clips, vectorised over all
-face/prism pairs); its area comes from Green's theorem over the uncovered parts of the
-polygons' edges (segment-vs-prism clips, merged as 1D intervals).  Exact coincidences
-(duplicate edges, collinear overlaps, shared caps) are removed by scaling every prism about
-its centre by ``1 + O(1e-7)`` (a simulation of simplicity; volumes move by < 1e-6 relative).
-``engine="manifold"`` replicates the official pipeline with direct manifold3d calls.
+takes the volume IoU; mesh booleans dominate its run time.
+
+Engines (``engine=``):
+
+- ``"exact"`` never builds a mesh.  It computes the volumes ``|A|``, ``|B|`` and ``|A u B|``
+  of the two unions of convex prisms with the divergence theorem,
+  ``V = 1/3 sum_faces (n . x) * exposed_area(face)``.  The part of a face covered by other
+  prisms is a union of convex polygons (2D Sutherland-Hodgman clips, vectorised over all
+  face/prism pairs); its area comes from Green's theorem over the uncovered parts of the
+  polygons' edges (Liang-Barsky clips, merged as 1D intervals).  Exact coincidences
+  (duplicate or collinear edges, shared caps) are resolved by scaling every prism about its
+  centre by a distinct ``1 + O(1e-9)`` (a simulation of simplicity).  It agrees with the
+  official to ~1e-6 (the official rounds its meshes to float32).
+- ``"replica"`` makes the official's manifold3d calls bit for bit (same float32 meshes in
+  trimesh's vertex order, same pairwise union cascade, same fallback) without trimesh.
+- ``"auto"`` (default): ``"exact"``, or ``"replica"`` where the official number is not the
+  exact volume: a side with two identical prisms (manifold3d's cascaded union can lose
+  volume there: ~1e-3 of IoU seen) or float32-coarse scenes (far coordinates, tiny edges).
 
 Official quirks kept on purpose: Hungarian matching on the full distance matrix, then the
 threshold; F1 and IoU clipped to [0, 1]; edges with an index ``>= len(vertices)`` skipped but
 negative indices wrapped the numpy way (below ``-len(vertices)`` raises ``IndexError``);
-edges shorter than 1e-6 skipped; the prisms' exact vertex layout and orientation frame; the
-early exit when the two sides' bounding boxes do not overlap.
+float indices truncated; edges shorter than 1e-6 skipped; the prisms' exact vertex layout
+and non-orthonormal frame; the early exit when the two sides' bounding boxes do not overlap;
+the fallback to pairwise intersections when a union is not a volume.
 """
 from __future__ import annotations
 
 import logging
-from typing import Any, Iterable, NamedTuple, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -201,22 +211,25 @@ def _clip_2d(
     return res_z.reshape(n_rows, new_width), new_cnt, res_lab.reshape(n_rows, new_width)
 
 
-def _union_lengths(key: np.ndarray, lo: np.ndarray, hi: np.ndarray, masks: Sequence[np.ndarray], n_keys: int) -> list[np.ndarray]:
+def _union_lengths(
+    key: np.ndarray, lo: np.ndarray, hi: np.ndarray, masks: Sequence[np.ndarray], n_keys: int
+) -> list[np.ndarray]:
     """Length of the union of intervals ``[lo, hi]`` (within ``[0, 1]``) grouped by ``key``,
     once per boolean mask of the intervals to include."""
     if len(key) == 0:
         return [np.zeros(n_keys) for _ in masks]
-    shift = 2.0 * key
+    shift = 2.0 * key  # keys 2 apart: one running maximum serves all groups
     lo_s = lo + shift
     order = np.argsort(lo_s)
-    key, lo_s, hi_s, shift = key[order], lo_s[order], (hi + shift)[order], shift[order]
+    key, lo_s, hi_s = key[order], lo_s[order], (hi + shift)[order]
     out = []
     for mask in masks:
-        h = np.where(mask[order], hi_s, shift - 1.0)  # left out: an empty interval
-        reach = np.maximum.accumulate(h)
+        sel = mask[order]  # a sorted subsequence stays sorted
+        k, a, b = key[sel], lo_s[sel], hi_s[sel]
+        reach = np.maximum.accumulate(b)
         prev = np.concatenate([[-np.inf], reach[:-1]])
-        gain = np.maximum(h - np.maximum(lo_s, prev), 0.0)
-        out.append(np.bincount(key, weights=gain, minlength=n_keys))
+        gain = np.maximum(b - np.maximum(a, prev), 0.0)
+        out.append(np.bincount(k, weights=gain, minlength=n_keys))
     return out
 
 
@@ -293,7 +306,9 @@ def _union_volumes(pa: _Prisms, pb: _Prisms) -> tuple[float, float, float]:
         outside = (d_fv > 0).all(axis=2).any(axis=-1)
         rows_p, rows_f = np.nonzero(straddle & ~outside)
         if len(rows_p):
-            covered = _covered_areas(pi[rows_p], pj[rows_p], rows_f, d_fv[rows_p, rows_f], uv, counts, nrm, offs, e1, e2, centroid, side, m)
+            covered = _covered_areas(
+                pi[rows_p], pj[rows_p], rows_f, d_fv[rows_p, rows_f], uv, counts, nrm, offs, e1, e2, centroid, side, m
+            )
     vols = []
     for variant in (0, 1, 2):
         members = (side == variant) if variant < 2 else np.ones(m, dtype=bool)
@@ -351,7 +366,9 @@ def _covered_areas(
     cur = _NV  # current width in use
     for k in range(int(n_needs.max(initial=0))):
         n_k = int(np.searchsorted(-n_needs, -k, side="left"))  # rows with n_needs > k
-        cz, cc, cl = _clip_2d(z[:n_k, :cur], cnt[:n_k], lab[:n_k, :cur], seq_lines[:n_k, k], seq_off[:n_k, k], seq_lab[:n_k, k])
+        cz, cc, cl = _clip_2d(
+            z[:n_k, :cur], cnt[:n_k], lab[:n_k, :cur], seq_lines[:n_k, k], seq_off[:n_k, k], seq_lab[:n_k, k]
+        )
         w = cz.shape[1]
         if w > width:
             z = np.concatenate([z, np.zeros((n_rows, w - width), dtype=complex)], axis=1)
@@ -369,12 +386,9 @@ def _covered_areas(
     # Green's theorem terms of every polygon edge (row, t): vertex t -> t + 1
     nxt = np.where(idx[None, :] + 1 < cnt[:, None], idx[None, :] + 1, 0)
     green = 0.5 * (np.conj(z) * np.take_along_axis(z, nxt, axis=1)).imag * valid
-    box = [
-        np.where(valid, z.real, np.inf).min(axis=1) - 1e-9,
-        np.where(valid, z.imag, np.inf).min(axis=1) - 1e-9,
-        np.where(valid, z.real, -np.inf).max(axis=1) + 1e-9,
-        np.where(valid, z.imag, -np.inf).max(axis=1) + 1e-9,
-    ]
+    z_pad = np.where(valid, z, z[:, :1])  # padded by repeating vertex 0
+    box = [z_pad.real.min(axis=1) - 1e-9, z_pad.imag.min(axis=1) - 1e-9]
+    box += [z_pad.real.max(axis=1) + 1e-9, z_pad.imag.max(axis=1) + 1e-9]
     # active lines of each polygon (those its edges lie on); the face's own edge lines are never
     # needed, every polygon being inside the face; void lines pad the lists
     is_line = valid & (lab >= _NV)
@@ -402,9 +416,8 @@ def _covered_areas(
     # and clipper and the covering prism are all on side s
     pure = np.where(side[owner] == side[clipper], side[owner], -1)
     # interval of every edge of a inside b: Liang-Barsky against b's active lines, dense per
-    # bucket of pairs of similar (vertex count of a, active line count of b); polygons are
-    # padded by repeating vertex 0 (zero-length edges, dropped)
-    z_pad = np.where(valid, z, z[:, :1])
+    # bucket of pairs of similar (vertex count of a, active line count of b); the padding
+    # vertices give zero-length edges, dropped
     ca, nb = cnt[pa], n_act[pb]
     key = np.minimum(ca, 7) * (_NF + 1) + np.where(nb > 4, _NF, nb)
     order = np.argsort(key, kind="stable")
@@ -451,6 +464,7 @@ def _covered_areas(
 
 
 def _iou_exact(pa: _Prisms, pb: _Prisms) -> float:
+    """IoU ``|A n B| / |A u B|`` from the exact union volumes."""
     va, vb, vu = _union_volumes(pa, pb)
     inter = va + vb - vu
     return inter / vu if vu > 0 else 0.0
@@ -487,9 +501,8 @@ def _official_vertices(p1: np.ndarray, p2: np.ndarray, radius: float) -> np.ndar
             T[:3, 0] = np.cross(b1, direction)
         half = abs(float(length)) / 2.0
         line = np.array([[0, -half], [radius, -half], [radius, half], [0, half]], dtype=np.float64)
-        local = np.column_stack(
-            (np.tile(points, (1, 4)).reshape((-1, 2)) * np.tile(line[:, 0], len(points)).reshape((-1, 1)), np.tile(line[:, 1], len(points)))
-        )
+        ring = np.tile(points, (1, 4)).reshape((-1, 2)) * np.tile(line[:, 0], len(points)).reshape((-1, 1))
+        local = np.column_stack((ring, np.tile(line[:, 1], len(points))))
         world = np.dot(T, np.column_stack((local, np.ones(len(local)))).T).T[:, :3]
         out[i] = world[_MERGED]
     return out
@@ -531,7 +544,9 @@ def _cascade(operation: Any, items: list) -> Any:
     return items[0]
 
 
-def _iou_replica(pa_ends: tuple[np.ndarray, np.ndarray], pb_ends: tuple[np.ndarray, np.ndarray], radius: float) -> float:
+def _iou_replica(
+    pa_ends: tuple[np.ndarray, np.ndarray], pb_ends: tuple[np.ndarray, np.ndarray], radius: float
+) -> float:
     """IoU exactly as ``compute_mesh_iou_VOLUME`` computes it: same float32 meshes, same
     pairwise cascade of manifold unions, same intersection of the two unions and the same
     fallback (union of pairwise prism intersections) when a union is not a volume."""
@@ -545,7 +560,8 @@ def _iou_replica(pa_ends: tuple[np.ndarray, np.ndarray], pb_ends: tuple[np.ndarr
         return np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts)
 
     def from_mesh(mesh: tuple[np.ndarray, np.ndarray]) -> Any:
-        return Manifold(Mesh(vert_properties=np.array(mesh[0], dtype=np.float32), tri_verts=np.array(mesh[1], dtype=np.uint32)))
+        verts, tris = np.array(mesh[0], dtype=np.float32), np.array(mesh[1], dtype=np.uint32)
+        return Manifold(Mesh(vert_properties=verts, tri_verts=tris))
 
     va = _official_vertices(*pa_ends, radius)
     vb = _official_vertices(*pb_ends, radius)
@@ -606,8 +622,8 @@ def edge_iou(
     """Volume IoU of the two wireframes' hexagonal-prism unions (``compute_mesh_iou_VOLUME``).
 
     ``engine``: ``"exact"`` (analytic volumes), ``"replica"`` (the official's manifold3d calls,
-    bit for bit) or ``"auto"``: exact, except the replica when one side has two identical
-    prisms, where manifold3d's unions lose volume and the official number is not the exact one.
+    bit for bit) or ``"auto"``: exact, except the replica where the official number is not the
+    exact volume (identical prisms on one side, float32-coarse scenes; see ``_needs_replica``).
     """
     if len(pred_edges) == 0 or len(gt_edges) == 0:
         return 0.0

@@ -165,14 +165,15 @@ def test_ablation_unavailable_methods_are_na_rows(registry, monkeypatch):
     table = {e["method"]: e for e in report["table"]}
     assert table["pointnet-vertexclass"]["status"] == "n/a"
     assert table["pointnet-vertexclass"]["reason"] == "not registered"
-    assert table["pointnet"]["status"] == "n/a" and "vertex_net.json is missing" in table["pointnet"]["reason"]
+    assert table["pointnet"]["status"] == "n/a"
+    assert table["pointnet"]["reason"] == "FileNotFoundError: weights/vertex_net.json is missing"
     assert "pointnet" in report["unavailable"] and "pointnet" not in report["summary"]
     # the bad sample is one failed scene, scored as the empty solution: not a reason to drop a method
     base = table["baseline"]
     assert base["status"] == "ok" and base["n"] == 4 and base["n_failed"] == 1
     assert all(r["hss"] is None for r in report["ratios"])  # the full pipeline is n/a
     text = evaluate.format_ablation(report)
-    assert "n/a (not registered)" in text and "n/a (pointnet: FileNotFoundError" in text
+    assert "n/a (not registered)" in text and "n/a (FileNotFoundError: weights/vertex_net.json is missing)" in text
     assert "HSS ratio pointnet / baseline: n/a" in text
 
 

@@ -315,6 +315,10 @@ def test_hub_webdataset_style_rows_are_mapped():
         for i, img in enumerate(raw[m]):
             wds_row[f"{m}.{i}.png"] = img
     assert_rows_equal(raw, data.canonical_row(wds_row))
+    wds_row["depth.1.png"] = {"bytes": b"not a png"}  # a bad member: an error row, not an exception
+    bad = data.canonical_row(wds_row)
+    assert bad["order_id"] == raw["order_id"] and "cannot decode member" in bad[data.ERROR_KEY]
+    assert bad["wf_edges"] == raw["wf_edges"]
 
 
 # --------------------------------------------------------------------------- foreign tars

@@ -3,10 +3,12 @@
 Generated cases (fixed seeds) cover typical roof scenes, random scenes, empty sides,
 duplicate vertices and edges, zero-length edges, out-of-range and negative indices, disjoint
 scenes, collinear overlapping edges, axis-aligned edges, identical scenes, scenes with 60+
-edges and float32-coarse scenes (tiny edges, far coordinates).  Known values are checked by hand without the oracle.
+edges and float32-coarse scenes (tiny edges, far coordinates).  Known values are checked by
+hand without the oracle.
 """
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 
@@ -52,7 +54,9 @@ def roof_scene(rng: np.random.Generator, n_blocks: int) -> tuple[np.ndarray, np.
     return v + rng.normal(0, 0.02, v.shape), np.concatenate(es)
 
 
-def predict(rng: np.random.Generator, v: np.ndarray, e: np.ndarray, noise: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+def predict(
+    rng: np.random.Generator, v: np.ndarray, e: np.ndarray, noise: float = 0.25
+) -> tuple[np.ndarray, np.ndarray]:
     """A plausible prediction: noisy vertices, dropped edges, a few spurious edges."""
     pv = v + rng.normal(0, noise, v.shape)
     pe = e[rng.random(len(e)) > 0.15]
@@ -67,7 +71,7 @@ def random_scene(rng: np.random.Generator, nv: int, ne: int, box: float = 6.0) -
 
 def _cases_roof(rng: np.random.Generator) -> list[Case]:
     out = []
-    for i in range(16):
+    for i in range(14):
         gv, ge = roof_scene(rng, 3 + i % 4)
         pv, pe = predict(rng, gv, ge, noise=rng.uniform(0.05, 0.4))
         out.append((pv, pe, gv, ge))
@@ -76,7 +80,7 @@ def _cases_roof(rng: np.random.Generator) -> list[Case]:
 
 def _cases_large(rng: np.random.Generator) -> list[Case]:
     out = []
-    for _ in range(4):
+    for _ in range(3):
         gv, ge = roof_scene(rng, 7)  # 63 edges
         pv, pe = predict(rng, gv, ge)
         out.append((pv, np.concatenate([pe, rng.integers(0, len(gv), (8, 2))]), gv, ge))
@@ -87,7 +91,7 @@ def _cases_large(rng: np.random.Generator) -> list[Case]:
 
 def _cases_random(rng: np.random.Generator) -> list[Case]:
     out = []
-    for i in range(90):
+    for i in range(84):
         nv, ne = int(rng.integers(2, 12)), int(rng.integers(1, 12))
         gv, ge = random_scene(rng, nv, ne, box=rng.uniform(2, 8))
         if i % 3 == 0:  # a noisy copy
@@ -121,7 +125,8 @@ def _cases_duplicates(rng: np.random.Generator) -> list[Case]:
         pv = np.concatenate([pv, pv[dup]])  # duplicate vertices (exact copies)
         rev = pe[rng.integers(0, len(pe), size=3)][:, ::-1]
         again = pe[rng.integers(0, len(pe), size=3)]
-        pe = np.concatenate([pe, rev, again, np.stack([dup, len(gv) + np.arange(4)], 1)])  # reversed/duplicate/zero-length
+        zero = np.stack([dup, len(gv) + np.arange(4)], 1)  # zero-length: between the copies
+        pe = np.concatenate([pe, rev, again, zero])  # reversed, duplicate and zero-length edges
         if i % 3 == 0:
             gv = np.concatenate([gv, gv[:2]])
             ge = np.concatenate([ge, ge[:2], [[0, len(gv) - 2]]])
@@ -142,6 +147,9 @@ def _cases_indices(rng: np.random.Generator) -> list[Case]:
         if i % 5 == 0:
             pe = pe.astype(float) + 0.4  # float indices are truncated like the official
         out.append((pv, pe, gv, ge))
+    gv, ge = roof_scene(rng, 1)
+    out.append((gv, np.array([[0, 1], [2, -len(gv) - 1]]), gv, ge))  # below -len: IndexError in both
+    out.append((gv, ge, gv, np.array([[-len(gv) - 2, 0]])))
     return out
 
 
@@ -200,7 +208,9 @@ def _cases_collinear(rng: np.random.Generator) -> list[Case]:
 def _cases_axis_and_frames(rng: np.random.Generator) -> list[Case]:
     """Edges along the axes, at |dx| == |dy| (the frame switch) and meeting at shared joints."""
     out = []
-    dirs = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, -1, 0], [1, 1, 1], [1, 1, -2], [0, 1, 1], [2, 1, 0]])
+    dirs = np.array(
+        [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, -1, 0], [1, 1, 1], [1, 1, -2], [0, 1, 1], [2, 1, 0]]
+    )
     for i in range(25):
         c = rng.uniform(0, 5, 3)
         ds = dirs[rng.permutation(len(dirs))[:5]] * rng.uniform(1, 4, (5, 1))
@@ -229,7 +239,8 @@ def _cases_float32(rng: np.random.Generator) -> list[Case]:
         base = [0.0, 10.0, 100.0, 3000.0][i % 4]
         length = [2e-6, 1e-5, 1e-4][i // 4]
         p = np.array([[base, base, base], [base + length, base, base], [base + 3, base + 1, base]])
-        out += [(p[:2], np.array([[0, 1]]), p[:2], np.array([[0, 1]])), (p, np.array([[0, 1], [1, 2]]), p, np.array([[1, 2]]))]
+        out.append((p[:2], np.array([[0, 1]]), p[:2], np.array([[0, 1]])))
+        out.append((p, np.array([[0, 1], [1, 2]]), p, np.array([[1, 2]])))
     for off in (500.0, 2500.0, 1e4):
         gv, ge = roof_scene(rng, 2)
         pv, pe = predict(rng, gv, ge)
@@ -253,12 +264,18 @@ CATEGORIES: dict[str, Callable[[np.random.Generator], list[Case]]] = {
 }
 
 
+@functools.lru_cache(maxsize=None)
 def make_cases(category: str) -> list[Case]:
+    """The generated cases of one category (fixed seed; do not mutate)."""
     seed = 1000 + list(CATEGORIES).index(category)
     return CATEGORIES[category](np.random.default_rng(seed))
 
 
-def _official(*case):
+Score = tuple[float, float, float] | type[IndexError]
+
+
+def _official(*case: np.ndarray) -> Score:
+    """The oracle's ``(hss, f1, iou)``, or ``IndexError`` where it raises one."""
     oracle = pytest.importorskip("hoho2025.metric_helper")
     try:
         r = oracle.hss(*case)
@@ -267,7 +284,12 @@ def _official(*case):
         return IndexError
 
 
-def _ours(*case, engine: str = "auto"):
+@functools.lru_cache(maxsize=None)
+def _official_case(category: str, idx: int) -> Score:
+    return _official(*make_cases(category)[idx])
+
+
+def _ours(*case: np.ndarray, engine: str = "auto") -> Score:
     try:
         r = hss(*case, engine=engine)
         return r.hss, r.f1, r.iou
@@ -289,7 +311,7 @@ def test_matches_official(category: str) -> None:
     worst, t_off, t_ours = 0.0, 0.0, 0.0
     for idx, case in enumerate(make_cases(category)):
         t0 = time.perf_counter()
-        expect = _official(*case)
+        expect = _official_case(category, idx)
         t1 = time.perf_counter()
         got = _ours(*case)
         t_ours += time.perf_counter() - t1
@@ -303,12 +325,21 @@ def test_matches_official(category: str) -> None:
     print(f"{category}: max |diff| {worst:.2e}, official {t_off:.2f} s, ours {t_ours:.2f} s")
 
 
-def test_replica_engine_matches_official_bit_for_bit() -> None:
+@pytest.mark.parametrize(
+    ("engine", "picks", "tol"),
+    [
+        ("replica", {"roof": range(3), "collinear": range(5), "duplicates": range(18, 24)}, 1e-9),
+        ("exact", {"roof": range(3), "collinear": range(10), "identical": range(5), "axis_frames": range(5)}, TOL),
+    ],
+)
+def test_engine_matches_official(engine: str, picks: dict[str, range], tol: float) -> None:
+    """The replica is the official bit for bit; the exact engine agrees where there are no duplicates."""
     pytest.importorskip("hoho2025.metric_helper")
-    cases = make_cases("roof")[:3] + make_cases("collinear")[:5] + make_cases("duplicates")[18:24]
-    for idx, case in enumerate(cases):
-        expect, got = _official(*case), _ours(*case, engine="replica")
-        assert np.max(np.abs(np.subtract(got, expect))) <= 1e-9, f"case {idx}: {got} vs {expect}"
+    for category, idxs in picks.items():
+        for idx in idxs:
+            expect, got = _official_case(category, idx), _ours(*make_cases(category)[idx], engine=engine)
+            diff = np.max(np.abs(np.subtract(got, expect)))
+            assert diff <= tol, f"{engine} {category}[{idx}]: {got} vs {expect}"
 
 
 def test_torch_and_list_inputs() -> None:

@@ -92,19 +92,21 @@ def test_tiny_scene_proposals_keep_every_gt_edge():
     assert len(props) < props.n_all
 
 
-SYNTH_PROPOSAL_FLOOR = 0.8  # measured: see the report; a regression guard
+#: measured 1.0 on seeds 0-2 (generator of 2026-12-14 20:15) and 0.95 on the 50-scene synthetic
+#: val sets (see the report); a regression guard
+SYNTH_PROPOSAL_FLOOR = 0.8
 
 
 def test_synthetic_proposal_recall(synth_row):
     pytest.importorskip("s23dr.synth.houses")
-    from s23dr.pointnet.candidates import find_candidates
+    from s23dr.pointnet.candidates import RECOMMENDED, find_candidates
     from s23dr.pointnet.dataset_gen import GenConfig, training_vertices
 
     covered = matchable = n_props = n_all = 0
     for seed in range(3):
         scene = Scene.from_row(synth_row(seed, "2025", (512, 384)))
         ctx = SceneContext(scene)
-        verts = training_vertices(ctx, find_candidates(scene).centers, GenConfig(keep_false=0.3),
+        verts = training_vertices(ctx, find_candidates(scene, RECOMMENDED).centers, GenConfig(keep_false=0.3),
                                   np.random.default_rng(seed))
         props = propose_pairs(ctx, verts)
         rec = proposal_recall(verts, props, scene.gt)

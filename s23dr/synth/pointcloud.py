@@ -90,7 +90,7 @@ def _material(part: str) -> str:
 def _visibility(cams: list[Camera], bufs: list[Buffers], pts: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, V) masks: unoccluded in the full-scene z-buffer of each true camera, and |cos| of the
     viewing angle to the surface normal (1 where the normal is NaN: no preferred direction).
-    Points on back faces (normal away from the camera) are culled before projecting."""
+    Face winding is not trusted, so there is no back-face culling: the z-buffer decides."""
     vis = np.zeros((len(pts), len(cams)), dtype=bool)
     cos = np.ones((len(pts), len(cams)), dtype=np.float32)
     has_n = ~np.isnan(normals[:, 0])
@@ -99,9 +99,9 @@ def _visibility(cams: list[Camera], bufs: list[Buffers], pts: np.ndarray, normal
     for j, (cam, buf) in enumerate(zip(cams, bufs)):
         ray = cam.center.astype(np.float32)[None] - p32
         dist = np.sqrt((ray * ray).sum(1))
-        c = (ray * n32).sum(1) / (dist + 1e-6)
-        front = ~has_n | (c > 0.02)
-        idx = np.flatnonzero(front)
+        c = np.abs((ray * n32).sum(1)) / (dist + 1e-6)
+        # grazing points are almost never observed: skip projecting them
+        idx = np.flatnonzero(~has_n | (c > 0.02))
         P = (cam.K @ np.column_stack([cam.R, cam.t.reshape(3, 1)])).astype(np.float32)
         uvw = p32[idx] @ P[:, :3].T + P[:, 3]
         z = uvw[:, 2]
@@ -113,7 +113,7 @@ def _visibility(cams: list[Camera], bufs: list[Buffers], pts: np.ndarray, normal
         zb = np.full(len(idx), -1.0, dtype=np.float32)
         zb[ok] = buf.z[vi[ok], ui[ok]]
         vis[idx, j] = ok & (z <= zb * 1.02 + 0.1) & (zb < FAR / 2)
-        cos[has_n, j] = np.abs(c[has_n])
+        cos[has_n, j] = c[has_n]
     return vis, cos
 
 
