@@ -33,6 +33,7 @@ the fallback to pairwise intersections when a union is not a volume.
 from __future__ import annotations
 
 import logging
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from typing import Any, NamedTuple
 
@@ -51,6 +52,8 @@ _MIN_LENGTH = 1e-6  # get_one_primitive skips shorter edges
 _PERTURB = 1e-9  # relative size of the symbolic perturbation (scale about each centre)
 _NF = _SECTIONS + 2  # faces (and planes) per prism: 6 sides, bottom cap, top cap
 _NV = _SECTIONS  # max vertices of a prism face
+_COPLANAR_ANGLE = 1e-5  # cap planes of two prisms closer than this (rad) ...
+_COPLANAR_DIST = 1e-5  # ... and this (times max(1, |coordinate|)) are coplanar
 
 
 class HSSResult(NamedTuple):
@@ -544,33 +547,46 @@ def _cascade(operation: Any, items: list) -> Any:
     return items[0]
 
 
+def _solids(verts: np.ndarray) -> list:
+    """manifold3d solids of the official primitives (float32 meshes, trimesh's triangles)."""
+    from manifold3d import Manifold, Mesh
+
+    return [Manifold(Mesh(vert_properties=np.array(v, dtype=np.float32), tri_verts=_TRIMESH_FACES)) for v in verts]
+
+
+def _as_mesh(x: Any) -> tuple[np.ndarray, np.ndarray]:
+    """A manifold3d solid as the float32 mesh ``(vertices, triangles)`` that trimesh receives."""
+    mesh = x.to_mesh()
+    return np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts)
+
+
+def _from_mesh(mesh: tuple[np.ndarray, np.ndarray]) -> Any:
+    """A mesh back into manifold3d, as ``trimesh.boolean`` hands a ``Trimesh`` to it."""
+    from manifold3d import Manifold, Mesh
+
+    verts, tris = np.array(mesh[0], dtype=np.float32), np.array(mesh[1], dtype=np.uint32)
+    return Manifold(Mesh(vert_properties=verts, tri_verts=tris))
+
+
+def _union_mesh(ends: tuple[np.ndarray, np.ndarray], radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The official union of one side: ``trimesh.boolean.union(primitives, engine="manifold")``
+    (pairwise cascade in edge order), as its float32 mesh."""
+    return _as_mesh(_cascade(lambda x, y: x + y, _solids(_official_vertices(*ends, radius))))
+
+
 def _iou_replica(
     pa_ends: tuple[np.ndarray, np.ndarray], pb_ends: tuple[np.ndarray, np.ndarray], radius: float
 ) -> float:
     """IoU exactly as ``compute_mesh_iou_VOLUME`` computes it: same float32 meshes, same
-    pairwise cascade of manifold unions, same intersection of the two unions and the same
-    fallback (union of pairwise prism intersections) when a union is not a volume."""
-    from manifold3d import Manifold, Mesh
-
-    def solids(verts: np.ndarray) -> list:
-        return [Manifold(Mesh(vert_properties=np.array(v, dtype=np.float32), tri_verts=_TRIMESH_FACES)) for v in verts]
-
-    def as_mesh(x: Any) -> tuple[np.ndarray, np.ndarray]:
-        mesh = x.to_mesh()
-        return np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts)
-
-    def from_mesh(mesh: tuple[np.ndarray, np.ndarray]) -> Any:
-        verts, tris = np.array(mesh[0], dtype=np.float32), np.array(mesh[1], dtype=np.uint32)
-        return Manifold(Mesh(vert_properties=verts, tri_verts=tris))
-
-    va = _official_vertices(*pa_ends, radius)
-    vb = _official_vertices(*pb_ends, radius)
-    sa, sb = solids(va), solids(vb)
-    ua = as_mesh(_cascade(lambda x, y: x + y, sa))
-    ub = as_mesh(_cascade(lambda x, y: x + y, sb))
-    if _mesh_is_volume(*ua) and _mesh_is_volume(*ub):
-        inter = _mesh_volume(*as_mesh(from_mesh(ua) ^ from_mesh(ub)))
+    pairwise cascade of manifold unions, same intersection of the two unions' meshes and the
+    same fallback (union of pairwise prism intersections) when a union is not a volume."""
+    ua, ub = _side_union(pa_ends, radius), _side_union(pb_ends, radius)
+    if ua.is_volume and ub.is_volume:
+        inter = _mesh_volume(*_as_mesh(_from_mesh(ua.mesh) ^ _from_mesh(ub.mesh)))
     else:  # the official's fallback
+        va = _official_vertices(*pa_ends, radius)
+        vb = _official_vertices(*pb_ends, radius)
+        sa, sb = _solids(va), _solids(vb)
         lo_a, hi_a = va.min(axis=1), va.max(axis=1)
         lo_b, hi_b = vb.min(axis=1), vb.max(axis=1)
         pieces = []
@@ -578,11 +594,11 @@ def _iou_replica(
             for j in range(len(sb)):
                 if np.any(hi_a[i] < lo_b[j]) or np.any(lo_a[i] > hi_b[j]):
                     continue
-                piece = as_mesh(sa[i] ^ sb[j])
+                piece = _as_mesh(sa[i] ^ sb[j])
                 if _mesh_is_volume(*piece):
                     pieces.append(piece)
-        inter = _mesh_volume(*as_mesh(_cascade(lambda x, y: x + y, [from_mesh(p) for p in pieces]))) if pieces else 0.0
-    union = _mesh_volume(*ua) + _mesh_volume(*ub) - inter
+        inter = _mesh_volume(*_as_mesh(_cascade(lambda x, y: x + y, [_from_mesh(p) for p in pieces]))) if pieces else 0.0
+    union = ua.volume + ub.volume - inter
     return inter / union if union > 0 else 0.0
 
 
@@ -613,6 +629,75 @@ def _needs_replica(ends_a: tuple[np.ndarray, np.ndarray], ends_b: tuple[np.ndarr
     return step >= 2e-4 * radius or total < 1e5 * step
 
 
+def _touching_caps(pr: _Prisms) -> bool:
+    """Whether two non-parallel prisms of one side touch cap to cap: (nearly) coplanar caps
+    with opposite outward normals whose hexagons may overlap.
+
+    The sheared frames make this common at exact joints: with ``|d_x| >= |d_y|`` the cap plane
+    is spanned by ``e_y`` and ``e_y x d``, so two edges that meet in one vertical plane and go
+    opposite ways in plan (a rake continued by a level edge, two rakes at an apex) touch with
+    coplanar caps; with ``|d_x| < |d_y|`` the same holds in the planes that contain ``e_x``.
+    manifold3d's union of such a side, rounded to float32 and re-imported by the official for
+    the intersection, loses or misplaces volume near the joint in roughly one case in five
+    (IoU off by up to ~1e-3).  Caps on the same side of their plane and collinear edges (equal
+    hexagons) were never seen to go wrong; noisy predictions have no such joints.
+    """
+    m = len(pr.centre)
+    if m < 2:
+        return False
+    lo, hi = _bounds(pr)
+    ov = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=-1)
+    i, j = np.nonzero(np.triu(ov, 1))
+    if len(i) == 0:
+        return False
+    caps = np.stack([pr.bottom[:, ::-1], pr.top], axis=1)  # (m, 2, 6, 3), CCW seen from outside
+    nrm = np.cross(caps[:, :, 1] - caps[:, :, 0], caps[:, :, 2] - caps[:, :, 1])
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    off = (nrm * caps[:, :, 0]).sum(-1)
+    dot = np.einsum("pfk,pgk->pfg", nrm[i], nrm[j])
+    centre = caps.mean(axis=2)  # a hexagon lies within its circumradius of its centre
+    reach = np.linalg.norm(caps - centre[:, :, None], axis=-1).max(axis=(1, 2))
+    apart = np.linalg.norm(centre[i][:, :, None] - centre[j][:, None, :], axis=-1)
+    scale = max(1.0, float(np.abs(lo).max()), float(np.abs(hi).max()))
+    hit = (1.0 + dot < 0.5 * _COPLANAR_ANGLE**2)  # opposite outward normals ...
+    hit &= np.abs(off[i][:, :, None] + off[j][:, None, :]) < _COPLANAR_DIST * scale  # ... one plane
+    hit &= apart <= (reach[i] + reach[j])[:, None, None] * (1 + 1e-9)
+    hit = hit.any(axis=(1, 2))
+    if not hit.any():
+        return False
+    axis = pr.top.mean(axis=1) - pr.bottom.mean(axis=1)
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    parallel = 1.0 - np.abs((axis[i] * axis[j]).sum(-1)) < 0.5 * _COPLANAR_ANGLE**2  # collinear edges
+    return bool(np.any(hit & ~parallel))
+
+
+class _Union(NamedTuple):
+    """The official union of one side: its float32 mesh, that mesh's volume and ``is_volume``."""
+
+    mesh: tuple[np.ndarray, np.ndarray]
+    volume: float
+    is_volume: bool
+
+
+_UNION_CACHE: OrderedDict[tuple, _Union] = OrderedDict()
+_UNION_CACHE_SIZE = 64  # ground truth recurs (one scene against many predictions)
+
+
+def _side_union(ends: tuple[np.ndarray, np.ndarray], radius: float) -> _Union:
+    """``_union_mesh`` of one side, cached by its end points (an LRU of ``_UNION_CACHE_SIZE``)."""
+    key = (float(radius), ends[0].shape, ends[0].tobytes(), ends[1].tobytes())
+    hit = _UNION_CACHE.get(key)
+    if hit is not None:
+        _UNION_CACHE.move_to_end(key)
+        return hit
+    mesh = _union_mesh(ends, radius)
+    result = _Union(mesh, _mesh_volume(*mesh), _mesh_is_volume(*mesh))
+    _UNION_CACHE[key] = result
+    while len(_UNION_CACHE) > _UNION_CACHE_SIZE:
+        _UNION_CACHE.popitem(last=False)
+    return result
+
+
 # ----------------------------------------------------------------------------- public API
 
 
@@ -638,7 +723,8 @@ def edge_iou(
     if np.any(a_max < b_min) or np.any(a_min > b_max):
         return 0.0
     if engine == "auto":
-        engine = "replica" if _needs_replica(ends_a, ends_b, radius) else "exact"
+        replica = _needs_replica(ends_a, ends_b, radius) or _touching_caps(pa) or _touching_caps(pb)
+        engine = "replica" if replica else "exact"
     if engine == "exact":
         return _iou_exact(pa, pb)
     if engine == "replica":

@@ -157,3 +157,32 @@ def test_pipeline_end_to_end(tmp_path):
     wf = pipe.predict(scene)
     assert np.isfinite(wf.vertices).all() and len(wf.vertices) >= 2
     assert {"t_candidates", "t_vertices", "t_pairs", "t_edges", "n_proposals"} <= set(pipe.last_metrics)
+    # the sweep protocol: assemble(score(scene), v, e) == predict with (v, e) configured
+    from dataclasses import replace
+
+    scored = pipe.score(scene)
+    for v, e in ((0.0, 0.0), (0.5, 0.5), (0.0, 0.9)):
+        a = pipe.assemble(scored, v, e)
+        b = PointNetPipeline(replace(cfg, vertex_threshold=v, edge_threshold=e)).predict(scene)
+        np.testing.assert_allclose(a.vertices, b.vertices)
+        np.testing.assert_array_equal(a.edges, b.edges)
+
+
+def test_missing_weights_message(tmp_path):
+    from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
+
+    pipe = PointNetPipeline(PipelineConfig(vertex_weights=str(tmp_path / "nothing")))
+    with pytest.raises(FileNotFoundError, match="nothing.json is missing"):
+        pipe.predict(tiny_scene())
+
+
+def test_merge_vertices_greedy():
+    from s23dr.pointnet.predict import merge_vertices
+
+    # a chain 0.4 m apart: greedy merging keeps two vertices where connected components would keep one
+    xyz = np.array([[0.0, 0, 0], [0.4, 0, 0], [0.8, 0, 0], [5, 0, 0]])
+    merged, group = merge_vertices(xyz, np.array([1.0, 3.0, 1.0, 1.0]), 0.5)
+    assert len(merged) == 2 and group.tolist() == [0, 0, 0, 1]
+    np.testing.assert_allclose(merged[0], [0.4, 0, 0])  # weighted mean around the most confident
+    merged, group = merge_vertices(xyz, np.array([3.0, 1.0, 1.0, 1.0]), 0.5)
+    assert len(merged) == 3 and group.tolist() == [0, 0, 1, 2]

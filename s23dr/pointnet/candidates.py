@@ -331,8 +331,8 @@ def depth_candidates(lifted: Lifted, existing: np.ndarray, cfg: CandidateConfig,
     votes = np.zeros((n_groups, n_classes), dtype=np.int64)
     np.add.at(votes, (group, lifted.cls), 1)
     k = len(ok)
-    return Candidates(centers, np.zeros(0, np.int64), np.zeros(k + 1, np.int64), votes[ok], n_views[ok].astype(np.int64),
-                      np.ones(k, dtype=bool))
+    return Candidates(centers, np.zeros(0, np.int64), np.zeros(k + 1, np.int64), votes[ok],
+                      n_views[ok].astype(np.int64), np.ones(k, dtype=bool))
 
 
 def concat_candidates(a: Candidates, b: Candidates) -> Candidates:

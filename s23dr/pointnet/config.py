@@ -84,6 +84,7 @@ class TrainConfig:
     """Optimiser, schedule, losses and data handling for ``train.py``."""
 
     batch_size: int = 128  # global batch (split over DDP ranks), as in the paper
+    balance_edges: bool = True  # EdgeNet epochs balanced between positives and negatives, as in the paper
     epochs: int = 20
     lr: float = 1e-3  # AdamW (lr, weight decay and schedule are not in the paper)
     weight_decay: float = 1e-2

@@ -100,7 +100,8 @@ def scene_patches(scene: Scene, kinds: tuple[str, ...], cfg: GenConfig, rng: np.
     cands = find_candidates(scene, cfg.candidates)
     gt = scene.gt
     out: dict[str, dict[str, np.ndarray]] = {}
-    stats: dict[str, float] = {"n_candidates": len(cands), "n_gt_vertices": len(gt.vertices), "n_gt_edges": len(gt.edges)}
+    stats: dict[str, float] = {"n_candidates": len(cands), "n_gt_vertices": len(gt.vertices),
+                               "n_gt_edges": len(gt.edges), "n_from_depth": int(cands.from_depth.sum())}
     if len(cands):
         d = np.linalg.norm(cands.centers[:, None] - gt.vertices[None], axis=2) if len(gt.vertices) else None
         if d is not None:
@@ -233,8 +234,8 @@ def process_shard(shard: InputShard, kinds: tuple[str, ...], out: Path, cfg: Gen
         tmp = p.with_name(p.name + ".part")
         save_file(tensors, str(tmp), metadata={"source": shard.name, "kind": k})
         os.replace(tmp, p)
-        p.with_suffix(".json").write_text(json.dumps({"shard": shard.name, "kind": k, "n_patches": len(tensors["points"]),
-                                                      "scenes": scene_stats}, indent=1))
+        info = {"shard": shard.name, "kind": k, "n_patches": len(tensors["points"]), "scenes": scene_stats}
+        p.with_suffix(".json").write_text(json.dumps(info, indent=1))
     return {"shard": shard.name, "skipped": False, "scenes": scene_stats}
 
 
@@ -295,7 +296,8 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, float]:
     if not scenes:
         return {}
     out: dict[str, float] = {"scenes": len(scenes)}
-    for key in ("n_candidates", "n_vertex_pos", "n_proposals", "n_all_pairs", "n_edge_pos", "n_edge_patches"):
+    for key in ("n_candidates", "n_from_depth", "n_vertex_pos", "n_proposals", "n_all_pairs", "n_edge_pos",
+                "n_edge_patches"):
         vals = [s[key] for s in scenes if key in s]
         if vals:
             out[f"{key}_per_scene"] = float(np.mean(vals))

@@ -260,7 +260,8 @@ def vertex_class_of_gt(gt: Wireframe) -> np.ndarray:
 
 @dataclass(frozen=True)
 class VertexTargets:
-    """Stage-2 labels: ``is_vertex`` (K,), ``offset`` (K, 3) patch frame (zeros for negatives), ``vertex_class`` (K,) (-1 for negatives), ``gt_index`` (K,) (-1)."""
+    """Stage-2 labels per candidate: ``is_vertex``, ``offset`` (K, 3) in the patch frame (zeros for
+    negatives), ``vertex_class`` and ``gt_index`` (-1 for negatives), ``distance`` to the nearest GT vertex."""
 
     is_vertex: np.ndarray
     offset: np.ndarray

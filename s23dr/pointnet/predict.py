@@ -15,6 +15,13 @@ Ablation rows of the paper's Table I (``use_vertex_classifier``, ``use_edge_clas
 Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
 ``weights/edge_net`` by default) on first use; the patch sizes follow the loaded models'
 ``n_points``. ``last_metrics`` holds per-stage timings and counts of the latest scene.
+
+The pipeline follows ``evaluate.ThresholdPipeline``: ``score(scene)`` runs Stage 1 and VertexNet
+on every candidate once; ``assemble(scored, vertex_threshold, edge_threshold)`` thresholds,
+merges, proposes pairs and runs EdgeNet once per distinct kept-vertex set (cached in the
+scored scene), so threshold sweeps re-threshold edges for free. ``predict`` is
+``assemble(score(scene), cfg.vertex_threshold, cfg.edge_threshold)``. Without the edge
+classifier the edge threshold is ``noclass_min_score`` on the proposals' Gestalt score.
 """
 from __future__ import annotations
 
@@ -108,8 +115,12 @@ class PointNetPipeline:
         return torch.device(self.cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
 
     def _load(self, name: str):
-        from .weights import load_model
+        from .weights import load_model, stem
 
+        path = stem(name).with_suffix(".json")
+        if not path.exists():
+            raise FileNotFoundError(f"{path} is missing: train it with `python -m s23dr.pointnet.train` "
+                                    f"(or use pointnet-noclass, which needs no weights)")
         return load_model(name, device=self.device)
 
     @property
@@ -143,52 +154,67 @@ class PointNetPipeline:
     # ------------------------------------------------------------------ stages
 
     def refine(self, ctx: SceneContext, cands: Candidates, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Stage 2: vertices (M, 3) and confidences (M,) from the candidates."""
+        """Stage 2 for every candidate: refined positions (K, 3) and is-vertex probabilities (K,).
+
+        Without the vertex classifier: the candidate centres, probability 1, and the member
+        count as the merge weight is used instead (see ``assemble``).
+        """
         cfg = self.cfg
-        if not cfg.use_vertex_classifier:
-            return cands.centers.copy(), cands.sizes().astype(np.float64)
+        if not cfg.use_vertex_classifier or len(cands) == 0:
+            return cands.centers.copy(), np.ones(len(cands))
         net = self.vertex_net
         patches = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))], cfg.vertex_patch,
                                  rng, n_points=net.conf.n_points)
         offset, _score, logit = self._run(net, patches.points, patches.n_valid)
-        prob = 1.0 / (1.0 + np.exp(-logit))
-        keep = prob >= cfg.vertex_threshold
-        xyz = cands.centers[keep].copy()
+        xyz = cands.centers.copy()
         if cfg.apply_offsets:
-            off = np.clip(offset[keep], -cfg.max_offset, cfg.max_offset)
-            xyz += ctx.from_frame(off)
-        return xyz, prob[keep]
+            xyz += ctx.from_frame(np.clip(offset, -cfg.max_offset, cfg.max_offset))
+        return xyz, 1.0 / (1.0 + np.exp(-logit))
 
-    def connect(self, ctx: SceneContext, vertices: np.ndarray, props: Proposals, rng: np.random.Generator
-                ) -> np.ndarray:
-        """Stage 3: mask (P,) of the proposals kept as edges."""
+    def edge_probabilities(self, ctx: SceneContext, vertices: np.ndarray, props: Proposals,
+                           rng: np.random.Generator) -> np.ndarray:
+        """Stage 3: EdgeNet probability (P,) of each proposal (the Gestalt score without the classifier)."""
         cfg = self.cfg
         if len(props) == 0:
-            return np.zeros(0, dtype=bool)
+            return np.zeros(0)
         if not cfg.use_edge_classifier:
-            return props.score >= cfg.noclass_min_score
+            return props.score.astype(np.float64)
         net = self.edge_net
         patches = edge_patches(ctx, vertices[props.pairs[:, 0]], vertices[props.pairs[:, 1]], cfg.edge_patch, rng,
                                n_points=net.conf.n_points)
         (logit,) = self._run(net, patches.points, patches.n_valid)
-        return 1.0 / (1.0 + np.exp(-logit)) >= cfg.edge_threshold
+        return 1.0 / (1.0 + np.exp(-logit))
 
-    def predict(self, scene: Scene) -> Wireframe:
-        """The roof wireframe of one scene."""
-        cfg = self.cfg
-        rng = np.random.default_rng(cfg.seed)
-        t = [time.perf_counter()]
+    # ------------------------------------------------------------------ ThresholdPipeline protocol
+
+    def score(self, scene: Scene) -> "ScoredScene":
+        """Everything that does not depend on the thresholds: candidates and their VertexNet outputs."""
+        t0 = time.perf_counter()
         ctx = SceneContext(scene)
-        cands = find_candidates(scene, cfg.candidates)
-        t.append(time.perf_counter())
-        vertices, conf = self.refine(ctx, cands, rng) if len(cands) else (np.zeros((0, 3)), np.zeros(0))
-        vertices, _ = merge_vertices(vertices, conf, cfg.merge_distance)
-        t.append(time.perf_counter())
-        props = propose_pairs(ctx, vertices, cfg.pairs)
-        t.append(time.perf_counter())
-        keep = self.connect(ctx, vertices, props, rng)
-        t.append(time.perf_counter())
-        edges, classes = props.pairs[keep], props.edge_class[keep]
+        cands = find_candidates(scene, self.cfg.candidates)
+        t1 = time.perf_counter()
+        xyz, prob = self.refine(ctx, cands, np.random.default_rng(self.cfg.seed))
+        t2 = time.perf_counter()
+        return ScoredScene(ctx, cands, xyz, prob, {"t_candidates": t1 - t0, "t_vertices": t2 - t1})
+
+    def assemble(self, scored: "ScoredScene", vertex_threshold: float, edge_threshold: float) -> Wireframe:
+        """The wireframe of ``scored`` at the two thresholds (equal to ``predict`` with them configured)."""
+        cfg = self.cfg
+        keep = scored.prob >= vertex_threshold if cfg.use_vertex_classifier else np.ones(len(scored.prob), bool)
+        key = keep.tobytes()
+        if key not in scored.by_vertex_set:
+            t0 = time.perf_counter()
+            weight = scored.prob[keep] if cfg.use_vertex_classifier else scored.cands.sizes()[keep].astype(np.float64)
+            vertices, _ = merge_vertices(scored.xyz[keep], weight, cfg.merge_distance)
+            props = propose_pairs(scored.ctx, vertices, cfg.pairs)
+            t1 = time.perf_counter()
+            eprob = self.edge_probabilities(scored.ctx, vertices, props, np.random.default_rng(cfg.seed + 1))
+            t2 = time.perf_counter()
+            scored.by_vertex_set[key] = (vertices, props, eprob, {"t_pairs": t1 - t0, "t_edges": t2 - t1})
+        vertices, props, eprob, times = scored.by_vertex_set[key]
+        threshold = edge_threshold if cfg.use_edge_classifier else cfg.noclass_min_score
+        sel = eprob >= threshold
+        edges, classes = props.pairs[sel], props.edge_class[sel]
         if cfg.suppress_collinear and len(edges) > 2:
             red = collinear_redundant(vertices, edges, cfg.collinear_dist)
             edges, classes = edges[~red], classes[~red]
@@ -198,13 +224,28 @@ class PointNetPipeline:
             remap[used] = np.arange(len(used))
             vertices, edges = vertices[used], remap[edges]
         self.last_metrics = {
-            "n_candidates": float(len(cands)), "n_vertices": float(len(vertices)),
+            **scored.times, **times, "n_candidates": float(len(scored.cands)), "n_vertices": float(len(vertices)),
             "n_proposals": float(len(props)), "n_all_pairs": float(props.n_all), "n_edges": float(len(edges)),
-            "t_candidates": t[1] - t[0], "t_vertices": t[2] - t[1], "t_pairs": t[3] - t[2], "t_edges": t[4] - t[3],
         }
         if len(vertices) < 2:
             return Wireframe.empty()
         return Wireframe(vertices, edges, classes)
+
+    def predict(self, scene: Scene) -> Wireframe:
+        """The roof wireframe of one scene."""
+        return self.assemble(self.score(scene), self.cfg.vertex_threshold, self.cfg.edge_threshold)
+
+
+@dataclass
+class ScoredScene:
+    """``PointNetPipeline.score`` output: per candidate refined xyz and probability, plus a per-vertex-set cache."""
+
+    ctx: SceneContext
+    cands: Candidates
+    xyz: np.ndarray  # (K, 3) refined positions of all candidates
+    prob: np.ndarray  # (K,) is-vertex probabilities (1 without the vertex classifier)
+    times: dict[str, float]
+    by_vertex_set: dict[bytes, tuple] = field(default_factory=dict)
 
 
 def pipeline(name: str, **overrides) -> PointNetPipeline:

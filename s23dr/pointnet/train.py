@@ -303,9 +303,27 @@ def all_sum(x: Tensor, d: Dist) -> Tensor:
     return x.cpu()
 
 
-def epoch_batches(n: int, batch: int, epoch: int, seed: int, d: Dist) -> list[Tensor]:
-    """This rank's shuffled index batches of an epoch; every rank gets the same count (DDP needs it)."""
-    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100_003 + epoch))
+def balanced_pool(labels: Tensor, epoch: int, seed: int) -> Tensor:
+    """Indices of one balanced epoch: every sample of the rarer class and as many random ones of the other.
+
+    The paper trains EdgeNet on "a balanced dataset of positive and negative pairs"; drawing the
+    majority class anew each epoch uses all of it over the run.
+    """
+    g = torch.Generator().manual_seed(seed * 100_019 + epoch)
+    pos, neg = torch.nonzero(labels > 0.5).flatten(), torch.nonzero(labels <= 0.5).flatten()
+    few, many = (pos, neg) if len(pos) <= len(neg) else (neg, pos)
+    return torch.cat([few, many[torch.randperm(len(many), generator=g)[:len(few)]]])
+
+
+def epoch_batches(n: int, batch: int, epoch: int, seed: int, d: Dist, pool: Tensor | None = None) -> list[Tensor]:
+    """This rank's shuffled index batches of an epoch; every rank gets the same count (DDP needs it).
+
+    ``pool`` restricts the epoch to those indices (e.g. ``balanced_pool``); default all ``n``.
+    """
+    perm = torch.randperm(n if pool is None else len(pool), generator=torch.Generator().manual_seed(seed * 100_003 + epoch))
+    if pool is not None:
+        perm = pool[perm]
+    n = len(perm)
     per_rank = n // d.world
     mine = perm[d.rank * per_rank:(d.rank + 1) * per_rank]
     return [mine[i:i + batch] for i in range(0, per_rank - batch + 1, batch)]  # drop_last: BN needs B > 1
@@ -486,7 +504,9 @@ def train(
     if full.channels != mconf.in_channels:
         raise ValueError(f"{kind} patches have {full.channels} channels, the model expects {mconf.in_channels}")
     batch = max(2, tconf.batch_size // d.world)
-    steps = len(train_ds) // d.world // batch
+    labels = train_ds.tensors["label"][train_ds.rows] if kind == "edge" and tconf.balance_edges else None
+    n_epoch = len(train_ds) if labels is None else len(balanced_pool(labels, 0, tconf.seed))
+    steps = n_epoch // d.world // batch
     if steps == 0:
         raise ValueError(f"{len(train_ds)} training patches are fewer than one batch of {batch} per rank")
 
@@ -514,7 +534,8 @@ def train(
     for epoch in range(start_epoch + 1, tconf.epochs + 1):
         t0 = time.time()
         net.train()
-        loader = DataLoader(train_ds, batch_size=None, sampler=epoch_batches(len(train_ds), batch, epoch, tconf.seed, d),
+        loader = DataLoader(train_ds, batch_size=None, sampler=epoch_batches(
+            len(train_ds), batch, epoch, tconf.seed, d, None if labels is None else balanced_pool(labels, epoch, tconf.seed)),
                             num_workers=tconf.num_workers, pin_memory=d.device.type == "cuda")
         sums: dict[str, Tensor] = {}
         bar = tqdm(loader, desc=f"{kind} {epoch}/{tconf.epochs}", disable=not d.main, leave=False, dynamic_ncols=True,

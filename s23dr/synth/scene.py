@@ -5,7 +5,11 @@ shrubs, cars, ground classes) -> per-view z-buffers -> Gestalt / ADE20K / depth 
 TRUE cameras -> COLMAP estimate of the cameras -> sparse cloud with tracks -> BPO cameras
 -> everything moved into the world frame (random yaw and offset; Y-down for 2025, Y-up for
 2026) -> row. Every random draw comes from one ``np.random.Generator`` seeded by
-``(seed, variant)``, so the same arguments give the same bytes.
+``(seed, variant)`` (split with ``spawn`` into one child stream per stage, so that tuning
+one stage leaves the draws of the others unchanged), so the same arguments give the same
+bytes. ``make_scene`` also returns what only the generator knows (true cameras, depth
+scale errors, which BPO cameras are aligned, where each point came from), for tests and
+calibration.
 """
 from __future__ import annotations
 
