@@ -98,8 +98,18 @@ class Plan:
 
 
 def default_method(weights: Path = WEIGHTS) -> str:
-    """"pointnet" when its weights are there and it is registered, else "baseline-tuned" when
-    ``weights/baseline_tuned.json`` exists, else "baseline"."""
+    """The method named in ``weights/entry.json`` (the shipped choice, made from the measured
+    ablation), else "pointnet" when its weights are there and it is registered, else
+    "baseline-tuned" when ``weights/baseline_tuned.json`` exists, else "baseline"."""
+    entry = weights / "entry.json"
+    if entry.is_file():
+        name = json.loads(entry.read_text()).get("method")
+        if name == "pointnet" and not pointnet_ready(weights):
+            log.warning("%s names pointnet but its weights are missing", entry)
+        elif name == "baseline-tuned" and not (weights / "baseline_tuned.json").is_file():
+            log.warning("%s names baseline-tuned but weights/baseline_tuned.json is missing", entry)
+        elif name:
+            return str(name)
     if pointnet_ready(weights):
         return "pointnet"
     if (weights / "baseline_tuned.json").is_file():

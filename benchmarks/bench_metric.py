@@ -6,7 +6,14 @@ edges), interleaved scene by scene, and prints per-implementation mean seconds p
 (the minimum of ``--repeat`` timings of each scene, robust to load from other processes),
 the speed ratio and the largest difference of the scores.
 
-    python benchmarks/bench_metric.py [--scenes 30] [--seed 0] [--repeat 3]
+``--gt noisy`` (default) jitters the ground truth by 2 cm, like annotated data.  ``--gt exact``
+keeps it noise-free (level eaves, rakes in the gable walls' planes, clipped gables, at a
+random yaw), like the synthetic data: there most scenes have prisms touching cap to cap and
+``s23dr`` replays the official's booleans (``engine="auto"``).  Its cache of ground-truth
+unions is cleared before every call (timings of a first call) unless ``--warm`` (timings of
+a ground truth scored again, as when tuning).
+
+    python benchmarks/bench_metric.py [--scenes 30] [--seed 0] [--repeat 3] [--gt noisy|exact] [--warm]
 """
 from __future__ import annotations
 
@@ -19,10 +26,11 @@ from pathlib import Path
 import numpy as np
 
 try:
-    from s23dr.metric import hss
+    from s23dr import metric
 except ImportError:  # run from a checkout without installing the package
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from s23dr.metric import hss
+    from s23dr import metric
+hss = metric.hss
 
 log = logging.getLogger("bench_metric")
 
@@ -50,6 +58,40 @@ def roof_scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return v + rng.normal(0, 0.02, v.shape), np.concatenate(es)
 
 
+def exact_roof_scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """4-6 noise-free gable, hip or clipped-gable blocks (pitch 11-45 degrees) at a shared eave
+    height, the whole house at a random yaw."""
+    vs, es = [], []
+    he = rng.uniform(2.5, 6.0)
+    for _ in range(int(rng.integers(4, 7))):
+        w, d = rng.uniform(4, 12), rng.uniform(4, 9)
+        x0, z0 = rng.uniform(0, 20 - w), rng.uniform(0, 20 - d)
+        hr = he + rng.uniform(0.2, 1.0) * d / 2
+        style = int(rng.integers(3))  # gable, hip, clipped gable
+        inset = (0.0, min(w, d) / 2, rng.uniform(0.5, 1.5))[style]
+        v = np.array(
+            [[x0, he, z0], [x0 + w, he, z0], [x0 + w, he, z0 + d], [x0, he, z0 + d],
+             [x0 + inset, hr, z0 + d / 2], [x0 + w - inset, hr, z0 + d / 2]]
+        )
+        e = np.array([(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (0, 4), (3, 4), (1, 5), (2, 5)])
+        if style == 2:  # the gable walls are trapezoids with hips above them
+            f = rng.uniform(0.3, 0.8)
+            hc, a = he + f * (hr - he), f * d / 2
+            clip = [[x0, hc, z0 + a], [x0, hc, z0 + d - a], [x0 + w, hc, z0 + a], [x0 + w, hc, z0 + d - a]]
+            v = np.concatenate([v, clip])
+            e = np.array([(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (0, 6), (6, 7), (7, 3), (6, 4), (7, 4),
+                          (1, 8), (8, 9), (9, 2), (8, 5), (9, 5)])
+        if rng.random() < 0.5:
+            c = v[:, [0, 2]].mean(axis=0)
+            v[:, [0, 2]] = (v[:, [2, 0]] - c[::-1]) * [1, -1] + c
+        es.append(e + sum(len(x) for x in vs))
+        vs.append(v)
+    v = np.concatenate(vs)
+    yaw = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(yaw), 0, -np.sin(yaw)], [0, 1, 0], [np.sin(yaw), 0, np.cos(yaw)]])
+    return v @ rot.T, np.concatenate(es)
+
+
 def predict(rng: np.random.Generator, v: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """GT with 0.1-0.4 m vertex noise, ~15 % edges dropped, 0-5 spurious (new, distinct) edges."""
     pv = v + rng.normal(0, rng.uniform(0.1, 0.4), v.shape)
@@ -70,6 +112,8 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=30)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeat", type=int, default=3, help="timings per scene; the minimum is kept")
+    parser.add_argument("--gt", choices=("noisy", "exact"), default="noisy", help="ground truth: 2 cm jitter or none")
+    parser.add_argument("--warm", action="store_true", help="keep s23dr's cache of ground-truth unions")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from hoho2025.metric_helper import hss as official_hss
@@ -77,7 +121,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     scenes = []
     for _ in range(args.scenes):
-        gv, ge = roof_scene(rng)
+        gv, ge = roof_scene(rng) if args.gt == "noisy" else exact_roof_scene(rng)
         scenes.append((*predict(rng, gv, ge), gv, ge))
     hss(*scenes[0])  # warm up imports and caches
     official_hss(*scenes[0])
@@ -89,6 +133,8 @@ def main() -> None:
         for s, case in enumerate(scenes):
             out = {}
             for name, fn in impls:  # interleaved, so that load changes hit both alike
+                if not args.warm:
+                    metric._UNION_CACHE.clear()  # time first calls (a ground truth's union is cached)
                 t_cpu, t_wall = time.process_time(), time.perf_counter()
                 out[name] = fn(*case)
                 wall[name][s, rep] = time.perf_counter() - t_wall
@@ -98,9 +144,13 @@ def main() -> None:
     n_v = [len(c[2]) for c in scenes]
     n_e = [len(c[3]) for c in scenes]
     n_p = [len(c[1]) for c in scenes]
+    n_touch = sum(
+        metric._touching_caps(metric._prisms(*metric._edge_endpoints(c[2], c[3]), 0.5)) for c in scenes
+    )
     log.info(
-        "%d scenes: GT %d-%d vertices, %d-%d edges; predictions %d-%d edges; %d repeats (per-scene minimum)",
-        len(scenes), min(n_v), max(n_v), min(n_e), max(n_e), min(n_p), max(n_p), args.repeat,
+        "%d scenes (%s GT, %d with touching caps): GT %d-%d vertices, %d-%d edges; predictions %d-%d edges; "
+        "%d repeats (per-scene minimum)",
+        len(scenes), args.gt, n_touch, min(n_v), max(n_v), min(n_e), max(n_e), min(n_p), max(n_p), args.repeat,
     )
     log.info("%-10s %15s %15s %15s %15s", "impl", "mean wall (s)", "median wall (s)", "max wall (s)", "mean cpu (s)")
     best_wall = {k: v.min(axis=1) for k, v in wall.items()}

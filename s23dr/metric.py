@@ -1,4 +1,6 @@
-"""The S23DR HSS metric: the numbers of ``hoho2025.metric_helper.hss``, about 5x faster.
+"""The S23DR HSS metric: the numbers of ``hoho2025.metric_helper.hss``, about 5x faster
+(2-2.5x on noise-free ground truth such as the synthetic data, where it must replay the
+official's mesh booleans).
 
 ``hss(pred_v, pred_e, gt_v, gt_e)`` returns the harmonic mean of the vertex F1 and the
 edge-volume IoU of one scene (see ``docs/hoho_format.md`` §5).  The official scorer turns
@@ -19,9 +21,17 @@ Engines (``engine=``):
   official to ~1e-6 (the official rounds its meshes to float32).
 - ``"replica"`` makes the official's manifold3d calls bit for bit (same float32 meshes in
   trimesh's vertex order, same pairwise union cascade, same fallback) without trimesh.
-- ``"auto"`` (default): ``"exact"``, or ``"replica"`` where the official number is not the
-  exact volume: a side with two identical prisms (manifold3d's cascaded union can lose
-  volume there: ~1e-3 of IoU seen) or float32-coarse scenes (far coordinates, tiny edges).
+- ``"auto"`` (default): ``"exact"``, or ``"replica"`` where the official number may not be
+  the exact volume: a side with two identical prisms (manifold3d's cascaded union can lose
+  volume there: ~1e-3 of IoU seen), a side with two prisms touching cap to cap (coplanar caps,
+  opposite outward normals: exact joints such as a gable's rake continued by a level edge,
+  two rakes at an apex, abutting collinear edges; the official's float32 re-import of that
+  side's union then intersects wrongly in about one case in five, by 1e-5 to 1e-1 of IoU)
+  or float32-coarse scenes (far coordinates, tiny edges).
+  Exact (noise-free) ground truth such as the synthetic data has touching caps in about two
+  scenes of three, noisy predictions practically never; the replica caches the ground truth's
+  union (the last ``_UNION_CACHE_SIZE``), so a scene scored against many predictions pays for
+  it once.
 
 Official quirks kept on purpose: Hungarian matching on the full distance matrix, then the
 threshold; F1 and IoU clipped to [0, 1]; edges with an index ``>= len(vertices)`` skipped but
@@ -33,6 +43,7 @@ the fallback to pairwise intersections when a union is not a volume.
 from __future__ import annotations
 
 import logging
+import threading
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from typing import Any, NamedTuple
@@ -580,7 +591,7 @@ def _iou_replica(
     """IoU exactly as ``compute_mesh_iou_VOLUME`` computes it: same float32 meshes, same
     pairwise cascade of manifold unions, same intersection of the two unions' meshes and the
     same fallback (union of pairwise prism intersections) when a union is not a volume."""
-    ua, ub = _side_union(pa_ends, radius), _side_union(pb_ends, radius)
+    ua, ub = _side_union(pa_ends, radius, cache=False), _side_union(pb_ends, radius)
     if ua.is_volume and ub.is_volume:
         inter = _mesh_volume(*_as_mesh(_from_mesh(ua.mesh) ^ _from_mesh(ub.mesh)))
     else:  # the official's fallback
@@ -597,7 +608,9 @@ def _iou_replica(
                 piece = _as_mesh(sa[i] ^ sb[j])
                 if _mesh_is_volume(*piece):
                     pieces.append(piece)
-        inter = _mesh_volume(*_as_mesh(_cascade(lambda x, y: x + y, [_from_mesh(p) for p in pieces]))) if pieces else 0.0
+        inter = 0.0
+        if pieces:
+            inter = _mesh_volume(*_as_mesh(_cascade(lambda x, y: x + y, [_from_mesh(p) for p in pieces])))
     union = ua.volume + ub.volume - inter
     return inter / union if union > 0 else 0.0
 
@@ -630,17 +643,18 @@ def _needs_replica(ends_a: tuple[np.ndarray, np.ndarray], ends_b: tuple[np.ndarr
 
 
 def _touching_caps(pr: _Prisms) -> bool:
-    """Whether two non-parallel prisms of one side touch cap to cap: (nearly) coplanar caps
-    with opposite outward normals whose hexagons may overlap.
+    """Whether two prisms of one side touch cap to cap: (nearly) coplanar caps with opposite
+    outward normals whose hexagons may overlap.
 
     The sheared frames make this common at exact joints: with ``|d_x| >= |d_y|`` the cap plane
     is spanned by ``e_y`` and ``e_y x d``, so two edges that meet in one vertical plane and go
     opposite ways in plan (a rake continued by a level edge, two rakes at an apex) touch with
     coplanar caps; with ``|d_x| < |d_y|`` the same holds in the planes that contain ``e_x``.
-    manifold3d's union of such a side, rounded to float32 and re-imported by the official for
-    the intersection, loses or misplaces volume near the joint in roughly one case in five
-    (IoU off by up to ~1e-3).  Caps on the same side of their plane and collinear edges (equal
-    hexagons) were never seen to go wrong; noisy predictions have no such joints.
+    Collinear edges that abut touch the same way.  manifold3d's union of such a side, rounded
+    to float32 and re-imported by the official for the intersection, loses or misplaces volume
+    near the joint in roughly one case in five (IoU off by 1e-5 to 1e-1; on some ground truths
+    against almost any prediction, on others only against some).  Caps on the same side of
+    their plane were never seen to go wrong; noisy predictions have no such joints.
     """
     m = len(pr.centre)
     if m < 2:
@@ -662,13 +676,7 @@ def _touching_caps(pr: _Prisms) -> bool:
     hit = (1.0 + dot < 0.5 * _COPLANAR_ANGLE**2)  # opposite outward normals ...
     hit &= np.abs(off[i][:, :, None] + off[j][:, None, :]) < _COPLANAR_DIST * scale  # ... one plane
     hit &= apart <= (reach[i] + reach[j])[:, None, None] * (1 + 1e-9)
-    hit = hit.any(axis=(1, 2))
-    if not hit.any():
-        return False
-    axis = pr.top.mean(axis=1) - pr.bottom.mean(axis=1)
-    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-    parallel = 1.0 - np.abs((axis[i] * axis[j]).sum(-1)) < 0.5 * _COPLANAR_ANGLE**2  # collinear edges
-    return bool(np.any(hit & ~parallel))
+    return bool(hit.any())
 
 
 class _Union(NamedTuple):
@@ -680,21 +688,29 @@ class _Union(NamedTuple):
 
 
 _UNION_CACHE: OrderedDict[tuple, _Union] = OrderedDict()
-_UNION_CACHE_SIZE = 64  # ground truth recurs (one scene against many predictions)
+_UNION_CACHE_SIZE = 128  # ground-truth sides (one scene scored against many predictions); ~0.1 MB each
+_UNION_LOCK = threading.Lock()
 
 
-def _side_union(ends: tuple[np.ndarray, np.ndarray], radius: float) -> _Union:
-    """``_union_mesh`` of one side, cached by its end points (an LRU of ``_UNION_CACHE_SIZE``)."""
+def _side_union(ends: tuple[np.ndarray, np.ndarray], radius: float, cache: bool = True) -> _Union:
+    """``_union_mesh`` of one side; with ``cache``, kept by its end points in an LRU of
+    ``_UNION_CACHE_SIZE`` (for the ground truth, which recurs)."""
     key = (float(radius), ends[0].shape, ends[0].tobytes(), ends[1].tobytes())
-    hit = _UNION_CACHE.get(key)
-    if hit is not None:
-        _UNION_CACHE.move_to_end(key)
-        return hit
+    with _UNION_LOCK:
+        hit = _UNION_CACHE.get(key)
+        if hit is not None:
+            _UNION_CACHE.move_to_end(key)
+            return hit
     mesh = _union_mesh(ends, radius)
     result = _Union(mesh, _mesh_volume(*mesh), _mesh_is_volume(*mesh))
-    _UNION_CACHE[key] = result
-    while len(_UNION_CACHE) > _UNION_CACHE_SIZE:
-        _UNION_CACHE.popitem(last=False)
+    if not cache:
+        return result
+    for arr in mesh:
+        arr.flags.writeable = False  # shared by later calls
+    with _UNION_LOCK:
+        _UNION_CACHE[key] = result
+        while len(_UNION_CACHE) > _UNION_CACHE_SIZE:
+            _UNION_CACHE.popitem(last=False)
     return result
 
 
@@ -707,8 +723,9 @@ def edge_iou(
     """Volume IoU of the two wireframes' hexagonal-prism unions (``compute_mesh_iou_VOLUME``).
 
     ``engine``: ``"exact"`` (analytic volumes), ``"replica"`` (the official's manifold3d calls,
-    bit for bit) or ``"auto"``: exact, except the replica where the official number is not the
-    exact volume (identical prisms on one side, float32-coarse scenes; see ``_needs_replica``).
+    bit for bit) or ``"auto"``: exact, except the replica where the official number may not be
+    the exact volume (identical prisms or prisms touching cap to cap on one side, float32-coarse
+    scenes; see ``_needs_replica`` and ``_touching_caps``).
     """
     if len(pred_edges) == 0 or len(gt_edges) == 0:
         return 0.0

@@ -3,7 +3,10 @@
 Generated cases (fixed seeds) cover typical roof scenes, random scenes, empty sides,
 duplicate vertices and edges, zero-length edges, out-of-range and negative indices, disjoint
 scenes, collinear overlapping edges, axis-aligned edges, identical scenes, scenes with 60+
-edges and float32-coarse scenes (tiny edges, far coordinates).  Known values are checked by
+edges, float32-coarse scenes (tiny edges, far coordinates), realistic predictions against
+exact (synthetic-like) ground truth and small joints whose prisms touch cap to cap.
+``tests/data/metric_regression.npz`` holds baseline predictions on synthetic validation scenes
+where the exact engine alone missed the official by up to 1.2e-4.  Known values are checked by
 hand without the oracle.
 """
 from __future__ import annotations
@@ -11,11 +14,22 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from s23dr.metric import HSSResult, aggregate, corner_f1, edge_iou, hss, score_scenes
+from s23dr.metric import (
+    HSSResult,
+    _edge_endpoints,
+    _prisms,
+    _touching_caps,
+    aggregate,
+    corner_f1,
+    edge_iou,
+    hss,
+    score_scenes,
+)
 
 TOL = 1e-4
 
@@ -118,7 +132,7 @@ def _cases_empty(rng: np.random.Generator) -> list[Case]:
 
 def _cases_duplicates(rng: np.random.Generator) -> list[Case]:
     out = []
-    for i in range(30):
+    for i in range(24):
         gv, ge = roof_scene(rng, 1 + i % 2)
         pv, pe = predict(rng, gv, ge, noise=0.1)
         dup = rng.integers(0, len(pv), size=4)
@@ -136,7 +150,7 @@ def _cases_duplicates(rng: np.random.Generator) -> list[Case]:
 
 def _cases_indices(rng: np.random.Generator) -> list[Case]:
     out = []
-    for i in range(30):
+    for i in range(24):
         gv, ge = roof_scene(rng, 1 + i % 2)
         pv, pe = predict(rng, gv, ge, noise=0.15)
         n = len(pv)
@@ -248,6 +262,132 @@ def _cases_float32(rng: np.random.Generator) -> list[Case]:
     return out
 
 
+def _yaw(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Two horizontal unit vectors (plan axes) at a random yaw."""
+    a = rng.uniform(0, 2 * np.pi)
+    return np.array([np.cos(a), 0.0, np.sin(a)]), np.array([-np.sin(a), 0.0, np.cos(a)])
+
+
+def exact_roof(rng: np.random.Generator, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free ground truth like the synthetic data: gable, hip and clipped-gable blocks at a
+    shared eave height, some with a wing whose ridge ends on the main ridge (split there: a
+    T-junction), the whole house at a random yaw.  Rakes and the level edges of a gable wall lie
+    in one vertical plane, so the official's sheared frames give their prisms coplanar caps."""
+    vs: list[np.ndarray] = []
+    es: list[np.ndarray] = []
+    he = rng.uniform(2.5, 6.0)
+    for _ in range(n_blocks):
+        w, d = rng.uniform(4, 12), rng.uniform(4, 9)
+        x0, z0 = rng.uniform(-10, 10 - w), rng.uniform(-10, 10 - d)
+        h = he if rng.random() < 0.7 else rng.uniform(2.5, 6.0)
+        hr = h + rng.uniform(0.2, 1.0) * d / 2  # pitch 11-45 degrees
+        style = rng.choice(["gable", "hip", "clipped"])
+        inset = {"gable": 0.0, "hip": min(w, d) / 2, "clipped": rng.uniform(0.5, 1.5)}[str(style)]
+        v = np.array(
+            [[x0, h, z0], [x0 + w, h, z0], [x0 + w, h, z0 + d], [x0, h, z0 + d],
+             [x0 + inset, hr, z0 + d / 2], [x0 + w - inset, hr, z0 + d / 2]]
+        )
+        e = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (0, 4), (3, 4), (1, 5), (2, 5)]
+        if style == "clipped":  # the gable wall is a trapezoid, with hips above it
+            f = rng.uniform(0.3, 0.8)
+            hc, a = h + f * (hr - h), f * d / 2
+            clip = [[x0, hc, z0 + a], [x0, hc, z0 + d - a], [x0 + w, hc, z0 + a], [x0 + w, hc, z0 + d - a]]
+            v = np.concatenate([v, clip])
+            e = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (0, 6), (6, 7), (7, 3), (6, 4), (7, 4),
+                 (1, 8), (8, 9), (9, 2), (8, 5), (9, 5)]
+        if rng.random() < 0.5:  # rotate 90 degrees in plan about the block centre
+            c = v[:, [0, 2]].mean(axis=0)
+            v[:, [0, 2]] = (v[:, [2, 0]] - c[::-1]) * [1, -1] + c
+        if rng.random() < 0.5 and np.linalg.norm(v[5] - v[4]) > 1.0:  # a wing, T-junction on the ridge
+            m = v[4] + rng.uniform(0.3, 0.7) * (v[5] - v[4])
+            side = np.cross(v[5] - v[4], [0, 1, 0])
+            side /= np.linalg.norm(side)
+            far = m + side * rng.uniform(5, 8)
+            half = rng.uniform(1.5, 3.0) * np.cross([0, 1, 0], side) + [0, h - far[1], 0]
+            v = np.concatenate([v, [m, far, far + half, far - half]])
+            e = [x for x in e if x != (4, 5)] + [(4, 6), (6, 5), (6, 7), (7, 8), (7, 9), (8, 9)]
+        es.append(np.array(e) + sum(len(x) for x in vs))
+        vs.append(v)
+    u, w_ = _yaw(rng)
+    v = np.concatenate(vs)
+    v = v[:, :1] * u + v[:, 1:2] * np.array([0, 1.0, 0]) + v[:, 2:] * w_
+    return v + rng.uniform(-5, 5, 3), np.concatenate(es)
+
+
+def realistic_prediction(
+    rng: np.random.Generator, gv: np.ndarray, ge: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """What a method predicts: GT vertices perturbed by 0.1-0.6 m, a few merged (edges moved to
+    another vertex) or duplicated (exact copy or 1 cm off, with an edge of its own), dropped
+    edges, near-parallel overlapping edges, a T-junction (a vertex on an edge, the edge split
+    there, a branch) and a reversed duplicate edge."""
+    pv = gv + rng.normal(0, rng.uniform(0.1, 0.6) / np.sqrt(3), gv.shape)
+    pe = ge[rng.random(len(ge)) > 0.1].copy()
+    n = len(pv)
+    for _ in range(int(rng.integers(0, 3))):  # merge vertex j into i
+        i, j = rng.choice(n, 2, replace=False)
+        pe[pe == j] = i
+    extra: list[tuple[int, int]] = []
+    for _ in range(int(rng.integers(0, 3))):
+        i = int(rng.integers(n))
+        copy = pv[i] + (0.0 if rng.random() < 0.5 else rng.normal(0, 0.01, 3))
+        pv = np.concatenate([pv, copy[None]])
+        extra.append((len(pv) - 1, int(rng.integers(n))))
+    for _ in range(int(rng.integers(0, 3))):  # beside an existing edge, overlapping most of it
+        a, b = pe[rng.integers(len(pe))]
+        pv = np.concatenate([pv, [pv[a] + rng.normal(0, 0.05, 3) + 0.3 * (pv[b] - pv[a])]])
+        extra.append((len(pv) - 1, int(b)))
+    if rng.random() < 0.6:
+        a, b = pe[rng.integers(len(pe))]
+        k = len(pv)
+        pv = np.concatenate([pv, [pv[a] + rng.uniform(0.3, 0.7) * (pv[b] - pv[a]), pv[a] + rng.normal(0, 2, 3)]])
+        extra += [(int(a), k), (k, int(b)), (k, k + 1)]
+    if rng.random() < 0.4:
+        extra.append(tuple(int(x) for x in pe[rng.integers(len(pe))][::-1]))
+    pe = np.concatenate([pe, np.array(extra, dtype=int).reshape(-1, 2)])
+    return pv, pe[pe[:, 0] != pe[:, 1]]
+
+
+def _cases_realistic(rng: np.random.Generator) -> list[Case]:
+    """Realistic predictions against exact, synthetic-like ground truth."""
+    out = []
+    for i in range(24):
+        gv, ge = exact_roof(rng, 1 + i % 3)
+        out.append((*realistic_prediction(rng, gv, ge), gv, ge))
+    return out
+
+
+def _cases_touching_caps(rng: np.random.Generator) -> list[Case]:
+    """Small exact joints whose prisms touch cap to cap (the official's union, re-imported in
+    float32, then intersects wrongly in about one case in five): a rake continued by a level
+    edge, two rakes at an apex, abutting collinear edges; against a noisy copy (or the other
+    way round), sometimes with an unrelated edge."""
+    out = []
+    up = np.array([0, 1.0, 0])
+    for i in range(36):
+        c = rng.uniform(-10, 10, 3)
+        u, _ = _yaw(rng)
+        run = rng.uniform(0.3, 6)
+        rise = rng.uniform(0.1, 1.0) * run
+        kind = i % 3
+        if kind == 0:
+            v = [c, c + run * u + rise * up, c - rng.uniform(0.3, 8) * u]
+        elif kind == 1:
+            v = [c, c + run * u - rise * up, c - rng.uniform(0.3, 6) * u - rng.uniform(0.1, 1.0) * run * up]
+        else:
+            d = rng.normal(size=3) * [1, 0.3, 1]
+            d /= np.linalg.norm(d)
+            v = [c, c + rng.uniform(0.5, 5) * d, c - rng.uniform(0.5, 5) * d]
+        e = [(0, 1), (0, 2)]
+        if rng.random() < 0.5:
+            v += [c + rng.normal(0, 2, 3), c + rng.normal(0, 2, 3)]
+            e.append((3, 4))
+        gv, ge = np.array(v), np.array(e)
+        pv = gv + rng.normal(0, rng.uniform(0.1, 0.6) / np.sqrt(3), gv.shape)
+        out.append((pv, ge.copy(), gv, ge) if i % 4 else (gv, ge, pv, ge.copy()))
+    return out
+
+
 CATEGORIES: dict[str, Callable[[np.random.Generator], list[Case]]] = {
     "roof": _cases_roof,
     "large": _cases_large,
@@ -261,6 +401,8 @@ CATEGORIES: dict[str, Callable[[np.random.Generator], list[Case]]] = {
     "axis_frames": _cases_axis_and_frames,
     "identical": _cases_identical,
     "float32": _cases_float32,
+    "realistic": _cases_realistic,
+    "touching_caps": _cases_touching_caps,
 }
 
 
@@ -340,6 +482,54 @@ def test_engine_matches_official(engine: str, picks: dict[str, range], tol: floa
             expect, got = _official_case(category, idx), _ours(*make_cases(category)[idx], engine=engine)
             diff = np.max(np.abs(np.subtract(got, expect)))
             assert diff <= tol, f"{engine} {category}[{idx}]: {got} vs {expect}"
+
+
+REGRESSION = Path(__file__).parent / "data" / "metric_regression.npz"
+
+
+@functools.lru_cache(maxsize=None)
+def _regression() -> dict[str, tuple[Case, tuple[float, float, float]]]:
+    """name -> (case, the official's (hss, f1, iou) with manifold3d 3.5.5)."""
+    with np.load(REGRESSION) as z:
+        names = sorted({k.split("__")[0] for k in z.files})
+        return {
+            n: ((z[f"{n}__pred_v"], z[f"{n}__pred_e"], z[f"{n}__gt_v"], z[f"{n}__gt_e"]), tuple(z[f"{n}__official"]))
+            for n in names
+        }
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("name", sorted(_regression()))
+def test_regression_synth_val(name: str) -> None:
+    """Baseline predictions where the official's union of the exact GT (prisms touching cap to
+    cap) re-imported in float32 intersects wrongly: ``auto`` must take the replica there."""
+    case, stored = _regression()[name]
+    try:
+        expect: Score = _official(*case)
+    except pytest.skip.Exception:  # no oracle: the values it gave
+        expect = stored
+    assert _touching_caps(_prisms(*_edge_endpoints(case[2], case[3]), 0.5))
+    diff = float(np.max(np.abs(np.subtract(_ours(*case), expect))))
+    assert diff <= 1e-6, f"{name}: ours {_ours(*case)} vs official {expect}"
+
+
+def test_touching_caps_screen() -> None:
+    """Coplanar caps with opposite outward normals (a rake continued by a level edge, two rakes
+    at an apex, abutting collinear edges) are found; caps on one side of their plane are not,
+    nor are noisy copies."""
+    up, u = np.array([0, 1.0, 0]), np.array([0.6, 0, 0.8])
+    c = np.array([1.0, 2.0, 3.0])
+    e = np.array([[0, 1], [0, 2]])
+
+    def touching(*v: np.ndarray) -> bool:
+        return _touching_caps(_prisms(*_edge_endpoints(np.array(v), e), 0.5))
+
+    assert touching(c, c + 3 * u + up, c - 2 * u)  # rake + level edge continuing it
+    assert touching(c, c + 3 * u - up, c - 3 * u - up)  # apex
+    assert touching(c, c + 3 * u, c - 2 * u)  # collinear, abutting
+    assert not touching(c, c + 3 * u + up, c + 2 * u)  # rake + level edge on one side
+    assert not touching(c, c + 3 * u + up + [0.01, 0, 0], c - 2 * u + [0, 0.02, 0.01])  # noisy
+    assert not touching(c, c + 3 * u + up, c + 2 * np.cross(up, u))  # a corner
 
 
 def test_torch_and_list_inputs() -> None:

@@ -152,6 +152,18 @@ def test_default_method_follows_the_weights(tmp_path, monkeypatch):
     assert script.default_method(tmp_path) == "pointnet"
     monkeypatch.setattr("s23dr.methods.available", lambda: ["baseline"])
     assert script.default_method(tmp_path) == "baseline-tuned"
+    # the shipped choice in entry.json wins while what it names is there
+    monkeypatch.setattr("s23dr.methods.available", lambda: ["baseline", "pointnet"])
+    (tmp_path / "entry.json").write_text('{"method": "baseline-tuned"}')
+    assert script.default_method(tmp_path) == "baseline-tuned"
+    (tmp_path / "baseline_tuned.json").unlink()
+    assert script.default_method(tmp_path) == "pointnet"
+
+
+def test_shipped_default_is_a_registered_method():
+    from s23dr.methods import available
+
+    assert _script().default_method() in available()
 
 
 def _corrupt_member(shard: Path, member: str) -> None:
