@@ -45,11 +45,9 @@ EXTRA_EDGE_CLASSES = ("hip", "flashing", "step_flashing")
 # --------------------------------------------------------------------------- scoring
 
 def score(pred: Wireframe, gt: Wireframe) -> tuple[float, float, float]:
-    """(hss, f1, iou) of one scene with ``s23dr.metric`` (else the official ``hoho2025`` scorer)."""
-    try:
-        from s23dr.metric import hss
-    except ImportError:  # the project's scorer is not there yet
-        from hoho2025.metric_helper import hss
+    """(hss, f1, iou) of one scene with ``s23dr.metric``."""
+    from s23dr.metric import hss
+
     r = hss(pred.vertices, pred.edges, gt.vertices, gt.edges)
     return float(r[0]), float(r[1]), float(r[2])
 

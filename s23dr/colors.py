@@ -4,8 +4,6 @@ Values follow ``docs/hoho_format.md`` §3 (the colours the real data uses).
 """
 from __future__ import annotations
 
-import numpy as np
-
 GESTALT: dict[str, tuple[int, int, int]] = {
     "unclassified": (215, 62, 138),
     "apex": (235, 88, 48),
@@ -72,24 +70,3 @@ GESTALT_EDGE_CLASSES: tuple[str, ...] = (
     "ridge", "rake", "eave", "hip", "valley", "flashing", "step_flashing",
 )
 
-
-def class_mask(seg: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
-    """Boolean (H, W) mask of the pixels of ``seg`` (H, W, 3 uint8) equal to ``rgb``."""
-    return np.all(seg == np.asarray(rgb, dtype=np.uint8), axis=-1)
-
-
-def any_class_mask(seg: np.ndarray, colours: list[tuple[int, int, int]]) -> np.ndarray:
-    """Boolean mask of the pixels whose colour is any of ``colours``."""
-    packed = _pack(seg)
-    keys = np.array([(r << 16) | (g << 8) | b for r, g, b in colours], dtype=np.int32)
-    return np.isin(packed, keys)
-
-
-def ade_house_mask(ade: np.ndarray) -> np.ndarray:
-    """The official baseline's house mask (wall, house, building, door, window)."""
-    return any_class_mask(ade, [ADE[c] for c in ADE_HOUSE_CLASSES])
-
-
-def _pack(seg: np.ndarray) -> np.ndarray:
-    s = seg.astype(np.int32)
-    return (s[..., 0] << 16) | (s[..., 1] << 8) | s[..., 2]

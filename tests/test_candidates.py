@@ -119,7 +119,6 @@ SYNTH_FLOOR_1M = {"paper": 0.3, "recommended": 0.38}
 
 
 def test_synthetic_candidate_recall(synth_row):
-    pytest.importorskip("s23dr.synth.houses")
     hits = {"paper": 0, "recommended": 0}
     n_gt = 0
     for seed in range(4):

@@ -468,10 +468,7 @@ def test_make_row_round_trip(tmp_path, synth_row):
     """Rows of the real generator survive the shard round trip, and their Scenes are equal."""
     from s23dr.sample import Scene
 
-    try:
-        rs = [synth_row(0, "2025", (128, 96)), synth_row(1, "2026", (128, 96))]
-    except ImportError as exc:  # the generator is written concurrently
-        pytest.skip(f"s23dr.synth.make_row not usable yet: {exc}")
+    rs = [synth_row(0, "2025", (128, 96)), synth_row(1, "2026", (128, 96))]
     write(tmp_path, rs)
     back = list(data.load(tmp_path / "shards"))
     for a, b in zip(rs, back):

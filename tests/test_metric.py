@@ -533,7 +533,8 @@ def test_touching_caps_screen() -> None:
 
 
 def test_torch_and_list_inputs() -> None:
-    torch = pytest.importorskip("torch")
+    import torch
+
     pv, pe, gv, ge = make_cases("roof")[0]
     ref = hss(pv, pe, gv, ge)
     as_torch = hss(torch.tensor(pv), torch.tensor(pe), torch.tensor(gv, dtype=torch.float32), torch.tensor(ge))
