@@ -685,6 +685,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--epochs", type=int, help="total epochs (also when resuming)")
     ap.add_argument("--batch-size", type=int)
     ap.add_argument("--lr", type=float)
+    ap.add_argument("--smooth-l1-beta", type=float, help="vertex offset/score Smooth L1 beta in metres")
+    ap.add_argument("--w-offset", type=float, help="weight of the vertex offset loss")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
     ap.add_argument("--augment", nargs="+", choices=[*AUGMENTATIONS, "all", "none"])
     ap.add_argument("--num-workers", type=int)
@@ -704,7 +706,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.data is None or args.out is None:
         ap.error("--data and --out are required (unless --bench)")
     overrides = {k: v for k, v in {"batch_size": args.batch_size, "lr": args.lr, "val_fraction": args.val_fraction,
-                                   "num_workers": args.num_workers}.items() if v is not None}
+                                   "num_workers": args.num_workers,
+                                   "smooth_l1_beta": args.smooth_l1_beta, "w_offset": args.w_offset}.items() if v is not None}
     train(args.kind, args.data, args.out, args.config, val=args.val, epochs=args.epochs, resume=args.resume,
           augment=parse_augment(args.augment), overrides=overrides, device=args.device)
 
