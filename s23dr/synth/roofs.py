@@ -480,28 +480,18 @@ def union_wireframe(solids: list[Solid], break_class: str = "transition_line"):
     for ia, sa in enumerate(wire):
         others = [s for j, s in enumerate(wire) if j != ia]
         # own edges
-        seen = set()
-        for f, (poly, tg) in enumerate(zip(sa.polys, sa.tags)):
-            if poly is None:
+        for f, g, a, b in _solid_edges(sa):
+            lf, lg = sa.labels[f], sa.labels[g]
+            if "roof" not in (lf, lg) or np.linalg.norm(b - a) < _MIN_LEN:
                 continue
-            for i, g in enumerate(tg):
-                if g < 0 or (min(f, g), max(f, g)) in seen:
-                    continue
-                seen.add((min(f, g), max(f, g)))
-                lf, lg = sa.labels[f], sa.labels[g]
-                if "roof" not in (lf, lg):
-                    continue
-                a, b = poly[i], poly[(i + 1) % len(poly)]
-                if np.linalg.norm(b - a) < _MIN_LEN:
-                    continue
-                if lf == "roof" and lg == "roof":
-                    cls = _roof_roof_class(sa.planes[f, :3], sa.planes[g, :3], a, b, break_class)
-                elif lf == "roof":
-                    cls = _roof_boundary_class(sa, f, a, b)
-                else:
-                    cls = _roof_boundary_class(sa, g, a, b)
-                for p, q in subtract_solids(a, b, others):
-                    segs.append((p, q, cls))
+            if lf == "roof" and lg == "roof":
+                cls = _roof_roof_class(sa.planes[f, :3], sa.planes[g, :3], a, b, break_class)
+            elif lf == "roof":
+                cls = _roof_boundary_class(sa, f, a, b)
+            else:
+                cls = _roof_boundary_class(sa, g, a, b)
+            for p, q in subtract_solids(a, b, others):
+                segs.append((p, q, cls))
         # intersections of this solid's roof faces with other solids' faces
         for ib, sb in enumerate(wire):
             if ib == ia or not _ov(sa.box6, sb.box6):
@@ -535,27 +525,32 @@ def union_wireframe(solids: list[Solid], break_class: str = "transition_line"):
     return segs, junk
 
 
+def _solid_edges(sa: "Solid"):
+    """Each edge of a convex solid once: ``(face f, neighbour face g, end a, end b)``."""
+    seen = set()
+    for f, (poly, tg) in enumerate(zip(sa.polys, sa.tags)):
+        if poly is None:
+            continue
+        for i, g in enumerate(tg):
+            key = (min(f, g), max(f, g))
+            if g < 0 or key in seen:
+                continue
+            seen.add(key)
+            yield f, g, poly[i], poly[(i + 1) % len(poly)]
+
+
 def posts_and_ground_lines(solids: list[Solid]) -> tuple[np.ndarray, np.ndarray]:
     """Visible vertical wall corners (convex and concave) and wall-base lines."""
     ground = [s for s in solids if s.grounded and s.part in ("walls", "single")]
     posts, lines = [], []
     for ia, sa in enumerate(ground):
         others = [s for s in solids if s is not sa]
-        seen = set()
-        for f, (poly, tg) in enumerate(zip(sa.polys, sa.tags)):
-            if poly is None:
-                continue
-            for i, g in enumerate(tg):
-                if g < 0 or (min(f, g), max(f, g)) in seen:
-                    continue
-                seen.add((min(f, g), max(f, g)))
-                lf, lg = sa.labels[f], sa.labels[g]
-                a, b = poly[i], poly[(i + 1) % len(poly)]
-                if _is_wall(lf) and _is_wall(lg) and abs(sa.planes[f, 2]) < 1e-6 \
-                        and abs(sa.planes[g, 2]) < 1e-6:
-                    posts.extend(subtract_solids(a, b, others))
-                elif "ground" in (lf, lg) and (_is_wall(lf) or _is_wall(lg)):
-                    lines.extend(subtract_solids(a, b, others))
+        for f, g, a, b in _solid_edges(sa):
+            lf, lg = sa.labels[f], sa.labels[g]
+            if _is_wall(lf) and _is_wall(lg) and abs(sa.planes[f, 2]) < 1e-6 and abs(sa.planes[g, 2]) < 1e-6:
+                posts.extend(subtract_solids(a, b, others))
+            elif "ground" in (lf, lg) and (_is_wall(lf) or _is_wall(lg)):
+                lines.extend(subtract_solids(a, b, others))
         for sb in ground[ia + 1:]:
             if not _ov(sa.box6, sb.box6):
                 continue
