@@ -104,8 +104,11 @@ def default_method(weights: Path = WEIGHTS) -> str:
     entry = weights / "entry.json"
     if entry.is_file():
         name = json.loads(entry.read_text()).get("method")
-        if name == "pointnet" and not pointnet_ready(weights):
-            log.warning("%s names pointnet but its weights are missing", entry)
+        if name and name.startswith("pointnet") and not pointnet_ready(weights):
+            log.warning("%s names %s but the PointNet weights are missing", entry, name)
+        elif name == "pointnet-tuned" and not (weights / "pointnet_tuned.json").is_file():
+            log.warning("%s names pointnet-tuned but weights/pointnet_tuned.json is missing", entry)
+            return "pointnet"
         elif name == "baseline-tuned" and not (weights / "baseline_tuned.json").is_file():
             log.warning("%s names baseline-tuned but weights/baseline_tuned.json is missing", entry)
         elif name:

@@ -383,6 +383,7 @@ ABLATION: tuple[tuple[str, str], ...] = (
     ("Our method", "pointnet-noclass"),
     ("+ vertex classification", "pointnet-vertexclass"),
     ("+ edge classification", "pointnet"),
+    ("+ thresholds tuned on another split", "pointnet-tuned"),  # not in the paper
 )
 #: the paper's Table I (its validation split; compare within a table only)
 PAPER_TABLE_I: dict[str, dict[str, float]] = {
@@ -393,7 +394,8 @@ PAPER_TABLE_I: dict[str, dict[str, float]] = {
     "pointnet": {"hss": 0.286, "f1": 0.387, "iou": 0.239},
 }
 #: (numerator, denominator) methods of the printed ratios
-RATIOS: tuple[tuple[str, str], ...] = (("pointnet", "baseline-tuned"), ("pointnet", "baseline"))
+RATIOS: tuple[tuple[str, str], ...] = (("pointnet", "baseline-tuned"), ("pointnet", "baseline"),
+                                       ("pointnet-tuned", "baseline-tuned"), ("pointnet-tuned", "baseline"))
 TABLE_COLUMNS: tuple[str, ...] = ("hss", "f1", "iou", "edge_precision", "edge_recall", "sec_mean")
 
 
@@ -763,6 +765,14 @@ def sweep_thresholds(
     }
 
 
+def best_thresholds(sweep: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """The sweep's best vertex and edge thresholds (what ``pointnet-tuned`` reads), with their provenance."""
+    v, e = sweep["vertex"], sweep["edge"]
+    return {"vertex_threshold": v["best"], "edge_threshold": e["best"], "method": sweep.get("method"),
+            "hss": e["best_hss"], "n_scenes": sweep.get("n"), "source": source,
+            "note": "chosen by python -m s23dr.evaluate --sweep on this source; report on another split"}
+
+
 def format_sweep(sweep: Mapping[str, Any]) -> str:
     """Both curves as text and the best thresholds."""
     if sweep.get("status") != "ok":
@@ -929,6 +939,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--edge-grid", help="edge thresholds, as --vertex-grid (plus the paper's 0.65)")
     p.add_argument("--hold", choices=("best", "paper"), default="best",
                    help="vertex threshold the edge sweep holds: the vertex sweep's best (default) or 0.59")
+    p.add_argument("--save-thresholds", type=Path,
+                   help="write the sweep's best thresholds here (e.g. weights/pointnet_tuned.json for pointnet-tuned)")
     p.add_argument("--limit", type=int, help="first N rows only")
     p.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     p.add_argument("--fallback", help="fallback method for failing scenes (default: none)")
@@ -938,6 +950,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.ablation and args.methods:
         p.error("--ablation runs its own methods: leave out --methods")
+    if args.save_thresholds and not (args.sweep or args.ablation) or (args.save_thresholds and args.no_sweep):
+        p.error("--save-thresholds needs a sweep (--sweep, or --ablation without --no-sweep)")
     return args
 
 
@@ -976,6 +990,8 @@ def main(argv: list[str] | None = None) -> int:
             rows, args.sweep_method, workers=workers, limit=args.limit, hold=args.hold,
             vertex_grid=parse_grid(args.vertex_grid) if args.vertex_grid else None,
             edge_grid=parse_grid(args.edge_grid) if args.edge_grid else None)
+    if args.save_thresholds and report.get("sweep", {}).get("status") == "ok":
+        _write_json(args.save_thresholds, best_thresholds(report["sweep"], str(args.data)))
     wireframes = report.pop("wireframes", None)
     if report["summary"]:
         print(format_table(report["summary"]))

@@ -109,7 +109,7 @@ def _no_weights(scene):
 
 
 STANDINS = {"baseline": _drop3, "baseline-tuned": _shift, "pointnet-noclass": _extra,
-            "pointnet-vertexclass": lambda s: s.gt, "pointnet": lambda s: s.gt}
+            "pointnet-vertexclass": lambda s: s.gt, "pointnet": lambda s: s.gt, "pointnet-tuned": lambda s: s.gt}
 
 
 @pytest.fixture
@@ -133,7 +133,7 @@ def test_ablation_table_on_two_scenes(registry):
     report = evaluate.ablation(data, workers=1, progress=False)
     table = {e["method"]: e for e in report["table"]}
     assert [e["method"] for e in report["table"]] == [m for _, m in evaluate.ABLATION]
-    assert [e["label"] for e in report["table"]][-1] == "+ edge classification"
+    assert [e["label"] for e in report["table"]][-2:] == ["+ edge classification", "+ thresholds tuned on another split"]
     assert all(e["status"] == "ok" and e["n"] == 2 for e in table.values())
     full, tuned, base, noclass = (table[m] for m in ("pointnet", "baseline-tuned", "baseline", "pointnet-noclass"))
     assert full["hss"] == pytest.approx(1.0) and full["edge_precision"] == 1.0 and full["edge_recall"] == 1.0
@@ -152,7 +152,7 @@ def test_ablation_table_on_two_scenes(registry):
     for label, _ in evaluate.ABLATION:
         assert label in text
     assert "edge P" in text and "HSS ratio pointnet / baseline-tuned" in text and "(paper 1.227)" in text
-    assert len(report["records"]) == 10 and all("edge_precision" in r for r in report["records"])
+    assert len(report["records"]) == 12 and all("edge_precision" in r for r in report["records"])
 
 
 def test_ablation_unavailable_methods_are_na_rows(registry, monkeypatch):
@@ -171,7 +171,7 @@ def test_ablation_unavailable_methods_are_na_rows(registry, monkeypatch):
     # the bad sample is one failed scene, scored as the empty solution: not a reason to drop a method
     base = table["baseline"]
     assert base["status"] == "ok" and base["n"] == 4 and base["n_failed"] == 1
-    assert all(r["hss"] is None for r in report["ratios"])  # the full pipeline is n/a
+    assert all(r["hss"] is None for r in report["ratios"] if r["numerator"] == "pointnet")  # the full pipeline is n/a
     text = evaluate.format_ablation(report)
     assert "n/a (not registered)" in text and "n/a (FileNotFoundError: weights/vertex_net.json is missing)" in text
     assert "HSS ratio pointnet / baseline: n/a" in text
@@ -277,9 +277,26 @@ def test_command_line_ablation_with_sweeps(registry, tmp_path, capsys):
     assert "Table I" in out and "+ vertex classification" in out and "HSS ratio pointnet / baseline" in out
     assert "best vertex threshold 0.59" in out and "best edge threshold 0.65" in out
     report = json.loads((tmp_path / "r.json").read_text())
-    assert [e["status"] for e in report["ablation"]["table"]] == ["ok"] * 5
+    assert [e["status"] for e in report["ablation"]["table"]] == ["ok"] * 6
     assert report["sweep"]["vertex"]["thresholds"] == [0.1, 0.3, 0.5, 0.59, 0.7, 0.9]
     assert report["sweep"]["n"] == 2
     for name in ("vertex_threshold.png", "edge_threshold.png", "hss_hist.png"):
         assert (figs / name).stat().st_size > 0
     assert json.loads((figs / "threshold_sweep.json").read_text())["edge"]["best"] == 0.65
+
+
+def test_saved_thresholds_feed_pointnet_tuned(registry, tmp_path):
+    from s23dr.pointnet.predict import load_thresholds
+
+    registry("pointnet", lambda: SweepStandin(p_gt=0.5))
+    write_shards(rows(2), tmp_path / "shards")
+    out = tmp_path / "tuned.json"
+    assert evaluate.main(["--data", str(tmp_path / "shards"), "--sweep", "--workers", "1", "--vertex-grid", "0.2,0.4,0.5,0.7",
+                          "--edge-grid", "0.2,0.4,0.5,0.7", "--save-thresholds", str(out)]) == 0
+    saved = json.loads(out.read_text())
+    assert saved["source"] == str(tmp_path / "shards") and saved["n_scenes"] == 2
+    assert load_thresholds(out) == {"vertex_threshold": 0.5, "edge_threshold": 0.65}
+    with pytest.raises(FileNotFoundError, match="--save-thresholds"):
+        load_thresholds(tmp_path / "none.json")
+    with pytest.raises(SystemExit):
+        evaluate.parse_args(["--data", "x", "--methods", "baseline", "--save-thresholds", str(out)])

@@ -13,6 +13,7 @@ from s23dr.colors import GESTALT
 from s23dr.geometry import Camera
 from s23dr.pointnet.pairs import (PairConfig, collinear_redundant, _degree_cap, balanced_indices, gestalt_support,
                                   match_vertices, pair_labels, proposal_recall, propose_pairs)
+from s23dr.pointnet.candidates import find_candidates
 from s23dr.pointnet.patches import SceneContext
 from s23dr.sample import Points, Scene, View, Wireframe
 
@@ -106,7 +107,7 @@ def test_synthetic_proposal_recall(synth_row):
     for seed in range(3):
         scene = Scene.from_row(synth_row(seed, "2025", (512, 384)))
         ctx = SceneContext(scene)
-        verts = training_vertices(ctx, find_candidates(scene, RECOMMENDED).centers, GenConfig(keep_false=0.3),
+        verts = training_vertices(ctx, find_candidates(scene, RECOMMENDED), GenConfig(edge_vertices="snapped", keep_false=0.3),
                                   np.random.default_rng(seed))
         props = propose_pairs(ctx, verts)
         rec = proposal_recall(verts, props, scene.gt)
@@ -134,6 +135,41 @@ def test_dataset_gen_writes_loadable_shards(tmp_path):
     assert e["points"].shape[1:] == (64, 6) and e["label"].sum() > 0 and (e["label"] == 0).sum() > 0
     again = generate(str(tmp_path / "src"), tmp_path / "out", ("vertex", "edge"), cfg, progress=False)
     assert all(s["skipped"] for s in again)  # resumable: finished shards are not redone
+
+
+def test_dataset_gen_pipeline_vertices_and_gestalt_edges(tmp_path):
+    """``--edge-vertices pipeline`` pairs up the VertexNet's merged vertices; gestalt edge patches feed a 10-channel EdgeNet."""
+    from dataclasses import replace
+
+    from s23dr.pointnet.config import get_preset
+    from s23dr.pointnet.dataset_gen import GenConfig, scene_patches, training_vertices
+    from s23dr.pointnet.models import build_model
+    from s23dr.pointnet.patches import EdgePatchConfig
+    from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
+    from s23dr.pointnet.weights import save_model
+
+    scene = tiny_scene()
+    preset = get_preset("tiny")
+    save_model(build_model("vertex", preset.vertex), tmp_path / "v")
+    cfg = GenConfig(n_points=64, edge_vertices="pipeline", vertex_weights=str(tmp_path / "v"), vertex_threshold=0.0,
+                    edge_patch=EdgePatchConfig(features="xyz_rgb_gestalt"))
+    ctx = SceneContext(scene)
+    cands = find_candidates(scene, cfg.candidates)
+    verts = training_vertices(ctx, cands, cfg, np.random.default_rng(0))
+    pipe = PointNetPipeline(PipelineConfig(vertex_weights=str(tmp_path / "v"), use_edge_classifier=False, device="cpu"))
+    expected = pipe.assemble(pipe.score(scene), 0.0, 0.0).vertices  # what inference pairs up at threshold 0
+    np.testing.assert_allclose(verts, expected, atol=1e-9)
+
+    arrays, stats = scene_patches(scene, ("edge",), cfg, np.random.default_rng(0))
+    assert arrays["edge"]["points"].shape[1:] == (64, 10) and stats["n_edge_patches"] > 0
+    edge_conf = replace(preset.edge, features="xyz_rgb_gestalt", in_channels=10)
+    save_model(build_model("edge", edge_conf), tmp_path / "e")
+    full = PointNetPipeline(PipelineConfig(vertex_weights=str(tmp_path / "v"), edge_weights=str(tmp_path / "e"),
+                                           vertex_threshold=0.0, edge_threshold=0.0, device="cpu"))
+    wf = full.predict(scene)  # the pipeline cuts 10-channel patches for this net
+    assert len(wf.vertices) >= 2 and np.isfinite(wf.vertices).all()
+    with pytest.raises(ValueError, match="in_channels"):
+        replace(preset.edge, features="xyz_rgb_gestalt")
 
 
 def test_pipeline_end_to_end(tmp_path):

@@ -10,7 +10,7 @@ import pytest
 from rowfactory import tiny_row
 from s23dr.geometry import Camera, rotation_about
 from s23dr.pointnet.candidates import find_candidates
-from s23dr.pointnet.patches import (GESTALT_NAMES, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches,
+from s23dr.pointnet.patches import (GESTALT_NAMES, GESTALT_RGB, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches,
                                     up_rotation, vertex_class_of_gt, vertex_patches, vertex_targets, yaw_rotations)
 from s23dr.sample import Points, Scene, Wireframe
 
@@ -146,6 +146,24 @@ def test_edge_patches_cylinder_and_frame():
     p1 = edge_patches(ctx, a, b, rng=np.random.default_rng(1), n_points=64)
     p2 = edge_patches(ctx, b, a, rng=np.random.default_rng(1), n_points=64)
     np.testing.assert_allclose(p1.points, p2.points, atol=1e-5)
+
+
+def test_edge_patches_gestalt_features():
+    scene = tiny_scene()
+    ctx = SceneContext(scene)
+    v = scene.gt.vertices
+    a, b = v[scene.gt.edges[:, 0]], v[scene.gt.edges[:, 1]]
+    plain = edge_patches(ctx, a, b, rng=np.random.default_rng(3), n_points=128)
+    rich = edge_patches(ctx, a, b, EdgePatchConfig(features="xyz_rgb_gestalt"), np.random.default_rng(3), n_points=128)
+    assert rich.points.shape == (len(a), 128, 10)
+    np.testing.assert_array_equal(rich.points[..., :6], plain.points)  # the paper's channels come first, unchanged
+    labels = rich.points[rich.mask()][:, 6:]
+    assert set(np.unique(labels[:, 0])) <= {0.0, 1.0} and labels[:, 0].max() == 1.0  # house flag
+    gest = {tuple(np.round(c, 5)) for c in GESTALT_RGB / 127.5 - 1.0} | {(0.0, 0.0, 0.0)}
+    assert {tuple(np.round(c, 5)) for c in labels[:, 1:]} <= gest  # Gestalt class colours (or none)
+    assert (np.abs(labels[:, 1:]).sum(axis=1) > 0).any()
+    with pytest.raises(ValueError, match="unknown edge features"):
+        EdgePatchConfig(features="normals")
 
 
 def _patches(scene: Scene, n_vertex: int = 256):

@@ -158,6 +158,11 @@ def test_default_method_follows_the_weights(tmp_path, monkeypatch):
     assert script.default_method(tmp_path) == "baseline-tuned"
     (tmp_path / "baseline_tuned.json").unlink()
     assert script.default_method(tmp_path) == "pointnet"
+    # pointnet-tuned needs its thresholds file, else the paper's thresholds
+    (tmp_path / "entry.json").write_text('{"method": "pointnet-tuned"}')
+    assert script.default_method(tmp_path) == "pointnet"
+    (tmp_path / "pointnet_tuned.json").write_text('{"vertex_threshold": 0.5, "edge_threshold": 0.5}')
+    assert script.default_method(tmp_path) == "pointnet-tuned"
 
 
 def test_shipped_default_is_a_registered_method():

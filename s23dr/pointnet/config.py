@@ -5,8 +5,9 @@ AdamW, batch 128, no augmentation. What the paper leaves open (dropout of Vertex
 slope, GroupNorm groups, learning rate, weight decay, schedule, loss weights) is set to common
 defaults here and marked "not in the paper".
 
-Named presets live in ``CONFIGS``: ``paper`` (the paper's widths), ``cpu`` (an eighth of
-the widths and 128 points per patch, sized to train on 2 CPU cores) and ``tiny`` (smoke tests).
+Named presets live in ``CONFIGS``: ``paper`` (the paper's widths and features), ``cpu`` (an
+eighth of the widths and 128 points per patch, sized to train on 2 CPU cores; no VertexNet
+dropout, and the EdgeNet reads the Gestalt labels too) and ``tiny`` (smoke tests).
 """
 from __future__ import annotations
 
@@ -46,15 +47,28 @@ class VertexNetConfig:
             raise ValueError(f"shared widths {s} must be divisible by groups={self.groups}")
 
 
+#: edge patch feature sets (patches.edge_patches) -> channels per point
+EDGE_FEATURES: dict[str, int] = {"xyz_rgb": 6, "xyz_rgb_gestalt": 10}
+
+
 @dataclass(frozen=True)
 class EdgeNetConfig:
     """Algorithm 2: point convs (BN + ReLU) -> global max -> MLP -> one logit."""
 
     in_channels: int = 6  # xyz(3) rgb(3)
+    #: the patch features the net reads (a key of EDGE_FEATURES): the paper's ``xyz_rgb``, or
+    #: ``xyz_rgb_gestalt`` (+ house flag and Gestalt colour per point; not in the paper)
+    features: str = "xyz_rgb"
     n_points: int = 1024
     conv_widths: tuple[int, ...] = (64, 128, 256, 512, 1024, 2048)
     mlp_widths: tuple[int, ...] = (1024, 512, 256, 128, 64)  # hidden widths; final Linear -> 1
     dropout: float = 0.4  # paper: p in [0.3, 0.5]
+
+    def __post_init__(self) -> None:
+        """``in_channels`` must be the channel count of ``features``."""
+        if EDGE_FEATURES.get(self.features) != self.in_channels:
+            raise ValueError(f"edge features {self.features!r} have {EDGE_FEATURES.get(self.features)} channels, "
+                             f"in_channels is {self.in_channels}")
 
 
 @dataclass(frozen=True)
@@ -125,8 +139,15 @@ CONFIGS: dict[str, Preset] = {
             shared_widths=(128, 64, 64),
             head_widths=(64, 32, 16, 8),
             groups=8,
+            # no dropout: at these widths (8-wide heads) 0.3 kept the offset head near a zero
+            # output (val offset error 0.366 m, 0.374 m for no offset; without dropout 0.337 m)
+            dropout=0.0,
         ),
         EdgeNetConfig(
+            in_channels=10,
+            # + house flag and Gestalt colour per point (not in the paper): on 60 synthetic val
+            # scenes HSS 0.427 against 0.389 for the 6-channel net (docs/RESULTS.md)
+            features="xyz_rgb_gestalt",
             n_points=128,
             conv_widths=(8, 16, 32, 64, 128, 256),
             mlp_widths=(128, 64, 32, 16, 8),
@@ -135,6 +156,7 @@ CONFIGS: dict[str, Preset] = {
             epochs=10,
             lr=2e-3,
             warmup_steps=100,
+            smooth_l1_beta=0.1,  # offsets are ~0.4 m: beta 1 would keep the loss quadratic and its gradient small
             augment=AugmentConfig(rotate_z=True, scale=True, jitter=True, point_dropout=True),
         ),
     ),

@@ -13,16 +13,27 @@ per-shard statistics. Shards whose output exists are skipped, so an interrupted 
 
 Vertex patches: every Stage-1 candidate, labelled by ``patches.vertex_targets``.
 
-Edge patches are built from pair proposals over *refined* vertices. At training time no
-VertexNet is needed (``--edge-vertices``):
+Edge patches are built from pair proposals over *refined* vertices (``--edge-vertices``):
 
-- ``snapped`` (default): what a good VertexNet outputs. Every GT vertex that has a candidate
+- ``pipeline`` (default): exactly what inference pairs up: the trained VertexNet
+  (``--vertex-weights``, default the shipped ``weights/vertex_net``) refines and filters the
+  candidates at ``--vertex-threshold``, then the inference merge (``PointNetPipeline.vertices``).
+  EdgeNet then trains on the endpoint errors it will meet. Train the VertexNet first.
+- ``snapped``: a stand-in that needs no VertexNet. Every GT vertex that has a candidate
   within ``positive_radius`` becomes one vertex at the GT position plus Gaussian noise
-  (``--noise`` m per axis, the refinement error we expect); GT vertices without a candidate
-  are missing (Stage-1 misses stay missed); each negative candidate survives with
-  probability ``--keep-false`` (the VertexNet's false positives) at its own position; then the
-  inference-time merge. Pairs are labelled by nearest GT within 0.5 m.
-- ``candidates``: the merged candidate centres themselves (coarser, noisier labels).
+  (``--noise`` m per axis); GT vertices without a candidate are missing; each negative
+  candidate survives with probability ``--keep-false`` at its own position; then the
+  inference-time merge. Measured worse than ``pipeline`` (docs/RESULTS.md): its endpoints are
+  more accurate than the VertexNet's, so EdgeNet learns to reject the real ones.
+- ``candidates``: the merged candidate centres themselves.
+
+A pair is a positive when both its ends lie within ``--label-radius`` (default 1.0 m, not in
+the paper) of the two ends of one GT edge. 0.5 m (the metric's vertex radius) labels most of
+the pipeline's true edges negative, because the refined ends are ~0.34 m off on average; the
+HSS's edge IoU still counts such edges, and 1.0 m trains a better EdgeNet for it.
+
+``--edge-features`` picks the edge patch channels (``patches.EDGE_FEATURES``; the EdgeNet
+must be trained with the same ``--edge-features``).
 
 ``--edge-sampling all`` keeps every proposal (the realistic negatives the classifier will meet);
 ``balanced`` keeps all positives and as many random proposal negatives per scene (the paper's
@@ -42,9 +53,10 @@ from typing import Any, Iterator
 import numpy as np
 
 from ..sample import Scene, SceneError
-from .candidates import RECOMMENDED, CandidateConfig, find_candidates
+from .candidates import RECOMMENDED, CandidateConfig, Candidates, find_candidates
 from .pairs import PairConfig, balanced_indices, match_vertices, pair_labels, proposal_recall, propose_pairs
-from .patches import EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches, vertex_targets
+from .patches import VERTEX_CHANNELS, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches, vertex_targets
+from .config import EDGE_FEATURES
 from .predict import merge_vertices
 
 log = logging.getLogger("s23dr.pointnet.dataset_gen")
@@ -57,11 +69,13 @@ class GenConfig:
     """How training patches are made (see the module docstring)."""
 
     n_points: int = 1024  # points per patch written (train.py resamples to its model's n_points)
-    edge_vertices: str = "snapped"  # "snapped" | "candidates"
+    edge_vertices: str = "pipeline"  # "pipeline" | "snapped" | "candidates"
+    vertex_weights: str = "vertex_net"  # "pipeline": the VertexNet that refines the candidates
+    vertex_threshold: float = 0.59  # "pipeline": as PipelineConfig.vertex_threshold
     noise: float = 0.15  # m, per axis, on snapped vertices
     keep_false: float = 0.3  # probability a negative candidate survives as a (false) vertex
     merge_distance: float = 0.5  # as PipelineConfig.merge_distance
-    label_radius: float = 0.5  # pair end <-> GT vertex matching radius
+    label_radius: float = 1.0  # m: pair end <-> GT vertex matching radius (not in the paper)
     edge_sampling: str = "all"  # "all" | "balanced"
     neg_per_pos: float = 1.0  # "balanced": negatives per positive
     add_missed: bool = False
@@ -74,10 +88,27 @@ class GenConfig:
 
 # --------------------------------------------------------------------------- one scene
 
-def training_vertices(ctx: SceneContext, centers: np.ndarray, cfg: GenConfig, rng: np.random.Generator
+_PIPELINES: dict[tuple, Any] = {}  # per process: one loaded VertexNet per (weights, config)
+
+
+def _pipeline(cfg: GenConfig) -> Any:
+    from .predict import PipelineConfig, PointNetPipeline
+
+    key = (cfg.vertex_weights, cfg.vertex_threshold, cfg.merge_distance, cfg.vertex_patch)
+    if key not in _PIPELINES:
+        _PIPELINES[key] = PointNetPipeline(PipelineConfig(
+            vertex_weights=cfg.vertex_weights, vertex_threshold=cfg.vertex_threshold, use_edge_classifier=False,
+            merge_distance=cfg.merge_distance, vertex_patch=cfg.vertex_patch, device="cpu"))
+    return _PIPELINES[key]
+
+
+def training_vertices(ctx: SceneContext, cands: Candidates, cfg: GenConfig, rng: np.random.Generator
                       ) -> np.ndarray:
-    """Stand-in for the refined vertices of a scene with GT (see ``--edge-vertices``)."""
+    """The refined vertices of a scene with GT, or a stand-in for them (see ``--edge-vertices``)."""
     gt = ctx.scene.gt
+    centers = cands.centers
+    if cfg.edge_vertices == "pipeline":
+        return _pipeline(cfg).vertices(ctx, cands, rng)
     if cfg.edge_vertices == "candidates":
         xyz, w = centers, np.ones(len(centers))
     elif cfg.edge_vertices == "snapped":
@@ -116,7 +147,7 @@ def scene_patches(scene: Scene, kinds: tuple[str, ...], cfg: GenConfig, rng: np.
                          "n_valid": p.n_valid}
         stats["n_vertex_pos"] = float(tgt.is_vertex.sum())
     if "edge" in kinds:
-        verts = training_vertices(ctx, cands.centers, cfg, rng)
+        verts = training_vertices(ctx, cands, cfg, rng)
         props = propose_pairs(ctx, verts, cfg.pairs)
         pairs = props.pairs
         label, _ = pair_labels(verts, pairs, gt, cfg.label_radius)
@@ -230,7 +261,7 @@ def process_shard(shard: InputShard, kinds: tuple[str, ...], out: Path, cfg: Gen
             acc[k].append(arrays[k])
     for k, p in paths.items():
         p.parent.mkdir(parents=True, exist_ok=True)
-        tensors = _concat(acc[k], k, cfg.n_points)
+        tensors = _concat(acc[k], k, cfg.n_points, VERTEX_CHANNELS if k == "vertex" else cfg.edge_patch.channels)
         tmp = p.with_name(p.name + ".part")
         save_file(tensors, str(tmp), metadata={"source": shard.name, "kind": k})
         os.replace(tmp, p)
@@ -239,8 +270,7 @@ def process_shard(shard: InputShard, kinds: tuple[str, ...], out: Path, cfg: Gen
     return {"shard": shard.name, "skipped": False, "scenes": scene_stats}
 
 
-def _concat(parts: list[dict[str, np.ndarray]], kind: str, n: int) -> dict[str, np.ndarray]:
-    c = 11 if kind == "vertex" else 6
+def _concat(parts: list[dict[str, np.ndarray]], kind: str, n: int, c: int) -> dict[str, np.ndarray]:
     if not parts:
         empty = {"points": np.zeros((0, n, c), np.float32), "n_valid": np.zeros(0, np.int64)}
         if kind == "vertex":
@@ -319,9 +349,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--n-points", type=int, default=GenConfig.n_points)
-    ap.add_argument("--edge-vertices", choices=("snapped", "candidates"), default=GenConfig.edge_vertices)
+    ap.add_argument("--edge-vertices", choices=("pipeline", "snapped", "candidates"), default=GenConfig.edge_vertices)
+    ap.add_argument("--vertex-weights", default=GenConfig.vertex_weights, help="--edge-vertices pipeline: VertexNet")
+    ap.add_argument("--vertex-threshold", type=float, default=GenConfig.vertex_threshold)
+    ap.add_argument("--edge-features", choices=sorted(EDGE_FEATURES), default=EdgePatchConfig.features)
     ap.add_argument("--noise", type=float, default=GenConfig.noise)
     ap.add_argument("--keep-false", type=float, default=GenConfig.keep_false)
+    ap.add_argument("--label-radius", type=float, default=GenConfig.label_radius,
+                    help="m: a proposal is an edge when its ends lie this close to a GT edge's ends")
     ap.add_argument("--edge-sampling", choices=("all", "balanced"), default=GenConfig.edge_sampling)
     ap.add_argument("--add-missed", action="store_true")
     ap.add_argument("--synth-shard-size", type=int, default=16)
@@ -329,7 +364,9 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg = GenConfig(n_points=a.n_points, edge_vertices=a.edge_vertices, noise=a.noise, keep_false=a.keep_false,
-                    edge_sampling=a.edge_sampling, add_missed=a.add_missed, seed=a.seed)
+                    edge_sampling=a.edge_sampling, add_missed=a.add_missed, seed=a.seed, label_radius=a.label_radius,
+                    vertex_weights=a.vertex_weights, vertex_threshold=a.vertex_threshold,
+                    edge_patch=EdgePatchConfig(features=a.edge_features))
     kinds = KINDS if a.kind == "both" else (a.kind,)
     generate(a.data, a.out, kinds, cfg, a.workers, a.synth_shard_size)
     log.info("config: %s", json.dumps(asdict(cfg), default=str))

@@ -19,8 +19,11 @@ candidate (L-inf ball of the patch-frame KD-tree) -> xyz relative to the centre 
 [-1, 1] (3), ADE house flag 0/1 (1), Gestalt class colour in [-1, 1] (3; zeros when no view
 labelled the point), candidate flag 0/1 (1: the point is a member of the candidate).
 
-Edge patch (6 channels): the points within 1 m of the segment, extended 1 m past both ends
--> xyz relative to the segment midpoint (3), RGB in [-1, 1] (3). ``EdgePatchConfig.frame``:
+Edge patch: the points within 1 m of the segment, extended 1 m past both ends. Channels
+(``EdgePatchConfig.features``): ``"xyz_rgb"`` (the paper's 6) -> xyz relative to the segment
+midpoint (3), RGB in [-1, 1] (3); ``"xyz_rgb_gestalt"`` (10, not in the paper) adds the
+vertex patch's per-point labels, ADE house flag (1) and Gestalt class colour (3), so the net
+sees whether the points along the segment were labelled ridge, eave, hip... ``EdgePatchConfig.frame``:
 ``"yaw"`` (default) turns the up=+z frame about ``z`` so the segment's horizontal direction is
 ``+x`` (the segment then lies in the xz-plane) and the remaining half turn puts the centroid
 of the patch's points on ``+y`` (the house side of an eave, say). Heading carries no
@@ -43,6 +46,7 @@ from scipy.spatial import cKDTree
 
 from ..colors import ADE, ADE_HOUSE_CLASSES, EDGE_CLASSES, GESTALT
 from ..sample import Scene, Wireframe
+from .config import EDGE_FEATURES
 from .models import pad_points
 
 log = logging.getLogger(__name__)
@@ -50,7 +54,6 @@ log = logging.getLogger(__name__)
 GESTALT_NAMES: tuple[str, ...] = tuple(GESTALT)
 GESTALT_RGB: np.ndarray = np.array([GESTALT[n] for n in GESTALT_NAMES], dtype=np.float32)
 VERTEX_CHANNELS = 11
-EDGE_CHANNELS = 6
 
 
 # --------------------------------------------------------------------------- frame
@@ -183,6 +186,17 @@ class EdgePatchConfig:
     extend: float = 1.0
     n_points: int = 1024
     frame: str = "yaw"  # "yaw" (segment heading = +x) | "up" (world heading); up = +z in both
+    features: str = "xyz_rgb"  # a key of EDGE_FEATURES: the paper's xyz + RGB, or with the Gestalt labels
+
+    def __post_init__(self) -> None:
+        """Reject unknown feature sets early."""
+        if self.features not in EDGE_FEATURES:
+            raise ValueError(f"unknown edge features {self.features!r}; choose from {sorted(EDGE_FEATURES)}")
+
+    @property
+    def channels(self) -> int:
+        """Channels per point of these patches."""
+        return EDGE_FEATURES[self.features]
 
 
 @dataclass(frozen=True)
@@ -297,7 +311,7 @@ def edge_patches(ctx: SceneContext, a: np.ndarray, b: np.ndarray, cfg: EdgePatch
     a_f, b_f = ctx.to_frame(np.reshape(a, (-1, 3))), ctx.to_frame(np.reshape(b, (-1, 3)))
     p = len(a_f)
     if p == 0 or len(ctx.xyz) == 0:
-        return Patches(np.zeros((p, n, EDGE_CHANNELS), np.float32), np.zeros(p, np.int64))
+        return Patches(np.zeros((p, n, cfg.channels), np.float32), np.zeros(p, np.int64))
     mid = 0.5 * (a_f + b_f)
     d = b_f - a_f
     length = np.linalg.norm(d, axis=1)
@@ -326,7 +340,10 @@ def edge_patches(ctx: SceneContext, a: np.ndarray, b: np.ndarray, cfg: EdgePatch
         rel[mean_y < 0, :, :2] *= -1
     elif cfg.frame != "up":
         raise ValueError(f"unknown edge patch frame {cfg.frame!r}")
-    out = np.concatenate([rel, ctx.rgb[safe]], axis=2)
+    parts = [rel, ctx.rgb[safe]]
+    if cfg.features == "xyz_rgb_gestalt":
+        parts.append(ctx.point_features[safe, 6:10])  # house flag, Gestalt colour
+    out = np.concatenate(parts, axis=2)
     out[idx < 0] = 0.0
     return Patches(out.astype(np.float32), n_valid)
 

@@ -12,6 +12,10 @@ Ablation rows of the paper's Table I (``use_vertex_classifier``, ``use_edge_clas
   Gestalt support;
 - ``pointnet``: "+ edge classification": both networks.
 
+``pointnet-tuned`` is ``pointnet`` at the thresholds in ``weights/pointnet_tuned.json``
+(written by ``python -m s23dr.evaluate --sweep --save-thresholds``, from a split other than
+the one it is then measured on); the rows above keep the paper's 0.59 / 0.65.
+
 Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
 ``weights/edge_net`` by default) on first use; the patch sizes follow the loaded models'
 ``n_points``. ``last_metrics`` holds per-stage timings and counts of the latest scene.
@@ -25,9 +29,11 @@ classifier the edge threshold is ``noclass_min_score`` on the proposals' Gestalt
 """
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -180,10 +186,27 @@ class PointNetPipeline:
         if not cfg.use_edge_classifier:
             return props.score.astype(np.float64)
         net = self.edge_net
-        patches = edge_patches(ctx, vertices[props.pairs[:, 0]], vertices[props.pairs[:, 1]], cfg.edge_patch, rng,
+        patch_cfg = replace(cfg.edge_patch, features=net.conf.features)  # the features the net was trained on
+        patches = edge_patches(ctx, vertices[props.pairs[:, 0]], vertices[props.pairs[:, 1]], patch_cfg, rng,
                                n_points=net.conf.n_points)
         (logit,) = self._run(net, patches.points, patches.n_valid)
         return 1.0 / (1.0 + np.exp(-logit))
+
+    def kept(self, prob: np.ndarray, vertex_threshold: float) -> np.ndarray:
+        """Which refined candidates are vertices (all of them without the vertex classifier)."""
+        return prob >= vertex_threshold if self.cfg.use_vertex_classifier else np.ones(len(prob), bool)
+
+    def merged(self, xyz: np.ndarray, prob: np.ndarray, cands: Candidates, keep: np.ndarray) -> np.ndarray:
+        """The kept refined candidates merged within ``merge_distance`` (weights: probability, or member count)."""
+        weight = prob[keep] if self.cfg.use_vertex_classifier else cands.sizes()[keep].astype(np.float64)
+        return merge_vertices(xyz[keep], weight, self.cfg.merge_distance)[0]
+
+    def vertices(self, ctx: SceneContext, cands: Candidates, rng: np.random.Generator,
+                 vertex_threshold: float | None = None) -> np.ndarray:
+        """Stage 2 end to end: the wireframe's vertices from the candidates (what Stage 3 pairs up)."""
+        xyz, prob = self.refine(ctx, cands, rng)
+        thr = self.cfg.vertex_threshold if vertex_threshold is None else vertex_threshold
+        return self.merged(xyz, prob, cands, self.kept(prob, thr))
 
     # ------------------------------------------------------------------ ThresholdPipeline protocol
 
@@ -200,12 +223,11 @@ class PointNetPipeline:
     def assemble(self, scored: "ScoredScene", vertex_threshold: float, edge_threshold: float) -> Wireframe:
         """The wireframe of ``scored`` at the two thresholds (equal to ``predict`` with them configured)."""
         cfg = self.cfg
-        keep = scored.prob >= vertex_threshold if cfg.use_vertex_classifier else np.ones(len(scored.prob), bool)
+        keep = self.kept(scored.prob, vertex_threshold)
         key = keep.tobytes()
         if key not in scored.by_vertex_set:
             t0 = time.perf_counter()
-            weight = scored.prob[keep] if cfg.use_vertex_classifier else scored.cands.sizes()[keep].astype(np.float64)
-            vertices, _ = merge_vertices(scored.xyz[keep], weight, cfg.merge_distance)
+            vertices = self.merged(scored.xyz, scored.prob, scored.cands, keep)
             props = propose_pairs(scored.ctx, vertices, cfg.pairs)
             t1 = time.perf_counter()
             eprob = self.edge_probabilities(scored.ctx, vertices, props, np.random.default_rng(cfg.seed + 1))
@@ -256,6 +278,24 @@ def pipeline(name: str, **overrides) -> PointNetPipeline:
 @register("pointnet")
 def _full() -> PointNetPipeline:
     return pipeline("pointnet")
+
+
+TUNED_PATH = Path(__file__).resolve().parents[2] / "weights" / "pointnet_tuned.json"
+
+
+def load_thresholds(path: str | Path = TUNED_PATH) -> dict[str, float]:
+    """``vertex_threshold`` and ``edge_threshold`` from a ``--save-thresholds`` JSON."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: make it with `python -m s23dr.evaluate --data DIR --sweep "
+                                f"--save-thresholds {path}` on a split you will not report")
+    data = json.loads(path.read_text())
+    return {k: float(data[k]) for k in ("vertex_threshold", "edge_threshold")}
+
+
+@register("pointnet-tuned")
+def _tuned() -> PointNetPipeline:
+    return pipeline("pointnet-tuned", **load_thresholds())
 
 
 @register("pointnet-noclass")

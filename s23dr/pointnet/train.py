@@ -2,7 +2,7 @@
 
 Data: a folder of ``*.safetensors`` shards written by ``patches.py``. Vertex shards hold
 ``points`` (P, N, 11) float32, ``is_vertex`` (P,) and ``offset`` (P, 3); edge shards hold
-``points`` (P, N, 6) and ``label`` (P,). Optional in both: ``n_valid`` (P,) int, the number of
+``points`` (P, N, 6) (or 10 with ``--edge-features xyz_rgb_gestalt``) and ``label`` (P,). Optional in both: ``n_valid`` (P,) int, the number of
 real points at the front of each patch (the rest being repeats, as ``models.pad_points``
 writes them), and ``vertex_class`` (P,). Channels 0:3 are xyz in metres with up = +z.
 
@@ -39,7 +39,7 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from .config import AUGMENTATIONS, CONFIGS, AugmentConfig, Preset, TrainConfig, from_dict, get_preset, to_dict
+from .config import AUGMENTATIONS, CONFIGS, EDGE_FEATURES, AugmentConfig, Preset, TrainConfig, from_dict, get_preset, to_dict
 from .losses import edge_loss, vertex_loss
 from .models import build_model
 from .weights import jsonable, load_header, save_model
@@ -468,9 +468,13 @@ def train(
     resume: bool = False,
     augment: AugmentConfig | None = None,
     overrides: dict[str, Any] | None = None,
+    model_overrides: dict[str, Any] | None = None,
     device: str | None = None,
 ) -> Path:
-    """Train ``kind`` on the shards in ``data``; returns the exported model's stem (``out/KIND``)."""
+    """Train ``kind`` on the shards in ``data``; returns the exported model's stem (``out/KIND``).
+
+    ``overrides`` replace ``TrainConfig`` fields, ``model_overrides`` fields of the net's config.
+    """
     d = setup_distributed(device)
     out = Path(out)
     ckpt = out / "checkpoints"
@@ -492,8 +496,8 @@ def train(
     if augment is not None:
         changes["augment"] = augment
     tconf = dataclasses.replace(tconf, **changes)
-    preset = dataclasses.replace(preset, train=tconf)
-    mconf = getattr(preset, kind)
+    mconf = dataclasses.replace(getattr(preset, kind), **(model_overrides or {}))
+    preset = dataclasses.replace(preset, train=tconf, **{kind: mconf})
     torch.manual_seed(tconf.seed + 7919 * d.rank + 104_729 * start_epoch)
 
     full = PatchDataset(data, kind, mconf.n_points, tconf.augment, train=True)
@@ -502,7 +506,9 @@ def train(
     else:
         train_ds, val_ds = split_tail(full, tconf.val_fraction)
     if full.channels != mconf.in_channels:
-        raise ValueError(f"{kind} patches have {full.channels} channels, the model expects {mconf.in_channels}")
+        hint = (f" (features {mconf.features!r}: make the patches with dataset_gen --edge-features {mconf.features}, "
+                f"or train with --edge-features matching them)") if kind == "edge" else ""
+        raise ValueError(f"{kind} patches have {full.channels} channels, the model expects {mconf.in_channels}{hint}")
     batch = max(2, tconf.batch_size // d.world)
     labels = train_ds.tensors["label"][train_ds.rows] if kind == "edge" and tconf.balance_edges else None
     n_epoch = len(train_ds) if labels is None else len(balanced_pool(labels, 0, tconf.seed))
@@ -687,6 +693,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--lr", type=float)
     ap.add_argument("--smooth-l1-beta", type=float, help="vertex offset/score Smooth L1 beta in metres")
     ap.add_argument("--w-offset", type=float, help="weight of the vertex offset loss")
+    ap.add_argument("--edge-features", choices=sorted(EDGE_FEATURES),
+                    help="EdgeNet patch features (default: the config's, xyz_rgb as the paper)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
     ap.add_argument("--augment", nargs="+", choices=[*AUGMENTATIONS, "all", "none"])
     ap.add_argument("--num-workers", type=int)
@@ -708,8 +716,14 @@ def main(argv: list[str] | None = None) -> None:
     overrides = {k: v for k, v in {"batch_size": args.batch_size, "lr": args.lr, "val_fraction": args.val_fraction,
                                    "num_workers": args.num_workers,
                                    "smooth_l1_beta": args.smooth_l1_beta, "w_offset": args.w_offset}.items() if v is not None}
+    model_overrides = {}
+    if args.edge_features:
+        if args.kind != "edge":
+            ap.error("--edge-features is for the edge net")
+        model_overrides = {"features": args.edge_features, "in_channels": EDGE_FEATURES[args.edge_features]}
     train(args.kind, args.data, args.out, args.config, val=args.val, epochs=args.epochs, resume=args.resume,
-          augment=parse_augment(args.augment), overrides=overrides, device=args.device)
+          augment=parse_augment(args.augment), overrides=overrides, model_overrides=model_overrides,
+          device=args.device)
 
 
 if __name__ == "__main__":
