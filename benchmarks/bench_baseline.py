@@ -1,8 +1,9 @@
-"""Our baseline against the organisers' ``predict_wireframe``: speed, or mean HSS.
+"""Our baseline (or any registered method) against the organisers' ``predict_wireframe``: speed, or mean HSS.
 
     python benchmarks/bench_baseline.py --synth-seed 7 --scenes 5          # per-scene seconds, ratio
     python benchmarks/bench_baseline.py --data DIR --scenes 10
     python benchmarks/bench_baseline.py --data DIR --compare 100           # mean HSS of both
+    python benchmarks/bench_baseline.py --data DIR --scenes 20 --method pointnet   # the PointNet pipeline
 
 Both run on the same rows in the same process. Ours is timed as ``Scene.from_row`` (the
 decode, not our code) plus ``predict``; the official's time includes its own decode.
@@ -16,7 +17,7 @@ import logging
 import sys
 import time
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -59,12 +60,22 @@ def official(row: dict) -> tuple[Wireframe, bool]:
         return Wireframe.empty(), False
 
 
+def ours(args: argparse.Namespace, params: Params) -> Callable[[Scene], Wireframe]:
+    """``--method``'s ``predict``, or our baseline with ``params``."""
+    if args.method:
+        from s23dr.methods import get_method
+
+        return get_method(args.method).predict
+    return lambda scene: predict(scene, params)
+
+
 def bench_speed(args: argparse.Namespace, params: Params) -> None:
     """Per-scene seconds of both, and the ratio official / ours."""
+    predict_fn = ours(args, params)
     t_off, t_dec, t_pred = [], [], []
     data = list(rows(args, args.scenes))
     official(data[0])  # warm-up: imports and first-call costs of both are not timed
-    predict(Scene.from_row(data[0]), params)
+    predict_fn(Scene.from_row(data[0]))
     print(f"{'scene':<24}{'official s':>12}{'decode s':>10}{'ours s':>10}{'ratio':>8}")
     for row in data:
         t0 = time.perf_counter()
@@ -72,7 +83,7 @@ def bench_speed(args: argparse.Namespace, params: Params) -> None:
         t1 = time.perf_counter()
         scene = Scene.from_row(row)
         t2 = time.perf_counter()
-        predict(scene, params)
+        predict_fn(scene)
         t3 = time.perf_counter()
         t_off.append(t1 - t0)
         t_dec.append(t2 - t1)
@@ -83,19 +94,23 @@ def bench_speed(args: argparse.Namespace, params: Params) -> None:
     print(f"mean over {len(t_off)} scenes: official {off:.3f} s, ours {dec + pred:.3f} s "
           f"(decode {dec:.3f} + predict {pred:.3f})")
     print(f"ratio official / ours: {off / (dec + pred):.2f}x end to end, {off / pred:.2f}x predict only")
+    med_off, med_ours = float(np.median(t_off)), float(np.median(np.add(t_dec, t_pred)))
+    print(f"medians: official {med_off:.3f} s, ours ({args.method or 'baseline'}) {med_ours:.3f} s per scene, "
+          f"ratio {med_off / med_ours:.2f}x")
 
 
 def compare(args: argparse.Namespace, params: Params) -> None:
     """Mean HSS (F1, IoU) of both over ``--compare`` scenes."""
-    ours, theirs, failed = [], [], 0
+    predict_fn = ours(args, params)
+    mine, theirs, failed = [], [], 0
     for k, row in enumerate(rows(args, args.compare)):
         pred_off, ok = official(row)
         failed += not ok
         scene = Scene.from_row(row)
         theirs.append(score(pred_off, scene.gt))
-        ours.append(score(predict(scene, params), scene.gt))
-        log.info("%3d %s official %.4f ours %.4f", k, scene.order_id, theirs[-1][0], ours[-1][0])
-    o, t = np.array(ours), np.array(theirs)
+        mine.append(score(predict_fn(scene), scene.gt))
+        log.info("%3d %s official %.4f ours %.4f", k, scene.order_id, theirs[-1][0], mine[-1][0])
+    o, t = np.array(mine), np.array(theirs)
     d = o[:, 0] - t[:, 0]
     print(f"{len(o)} scenes ({failed} official failures scored as the empty solution)")
     print(f"official: hss {t[:, 0].mean():.4f}  f1 {t[:, 1].mean():.4f}  iou {t[:, 2].mean():.4f}")
@@ -115,6 +130,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=5, help="scenes to time")
     ap.add_argument("--compare", type=int, metavar="N", help="compare mean HSS over N scenes instead")
     ap.add_argument("--params", type=Path, help="Params JSON for ours (default: the official defaults)")
+    ap.add_argument("--method", help="time / score this registered method instead of our baseline (e.g. pointnet)")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,

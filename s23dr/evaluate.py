@@ -383,7 +383,7 @@ ABLATION: tuple[tuple[str, str], ...] = (
     ("Our method", "pointnet-noclass"),
     ("+ vertex classification", "pointnet-vertexclass"),
     ("+ edge classification", "pointnet"),
-    ("+ thresholds tuned on another split", "pointnet-tuned"),  # not in the paper
+    ("+ test-time rotations, thresholds tuned elsewhere", "pointnet-tuned"),  # not in the paper
 )
 #: the paper's Table I (its validation split; compare within a table only)
 PAPER_TABLE_I: dict[str, dict[str, float]] = {

@@ -222,3 +222,29 @@ def test_merge_vertices_greedy():
     np.testing.assert_allclose(merged[0], [0.4, 0, 0])  # weighted mean around the most confident
     merged, group = merge_vertices(xyz, np.array([3.0, 1.0, 1.0, 1.0]), 0.5)
     assert len(merged) == 3 and group.tolist() == [0, 0, 1, 2]
+
+
+def test_test_time_rotations_make_vertexnet_equivariant(tmp_path):
+    """Averaged over 4 turns about +z, the offsets turn with the patch and the logits stay put."""
+    from s23dr.pointnet.config import get_preset
+    from s23dr.pointnet.models import build_model
+    from s23dr.pointnet.patches import Patches
+    from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
+    from s23dr.pointnet.weights import save_model
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    save_model(build_model("vertex", get_preset("tiny").vertex), tmp_path / "v")
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(5, 64, 11)).astype(np.float32)
+    patches = Patches(pts, np.full(5, 64))
+    quarter = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], dtype=np.float32)
+    turned = pts.copy()
+    turned[..., :3] = pts[..., :3] @ quarter.T
+    for n, equivariant in ((1, False), (4, True)):
+        pipe = PointNetPipeline(PipelineConfig(vertex_weights=str(tmp_path / "v"), tta_rotations=n, device="cpu"))
+        off, logit = pipe._refine_outputs(pipe.vertex_net, patches)
+        off_t, logit_t = pipe._refine_outputs(pipe.vertex_net, Patches(turned, patches.n_valid))
+        assert np.allclose(off_t, off @ quarter.T, atol=1e-5) == equivariant
+        if equivariant:
+            np.testing.assert_allclose(logit_t, logit, atol=1e-5)

@@ -145,8 +145,8 @@ CONFIGS: dict[str, Preset] = {
         ),
         EdgeNetConfig(
             in_channels=10,
-            # + house flag and Gestalt colour per point (not in the paper): on 60 synthetic val
-            # scenes HSS 0.427 against 0.389 for the 6-channel net (docs/RESULTS.md)
+            # + house flag and Gestalt colour per point (not in the paper): best HSS 0.397 on the
+            # 120 synthetic tune scenes, 0.390 for the paper's 6 channels (docs/RESULTS.md)
             features="xyz_rgb_gestalt",
             n_points=128,
             conv_widths=(8, 16, 32, 64, 128, 256),

@@ -12,9 +12,11 @@ Ablation rows of the paper's Table I (``use_vertex_classifier``, ``use_edge_clas
   Gestalt support;
 - ``pointnet``: "+ edge classification": both networks.
 
-``pointnet-tuned`` is ``pointnet`` at the thresholds in ``weights/pointnet_tuned.json``
-(written by ``python -m s23dr.evaluate --sweep --save-thresholds``, from a split other than
-the one it is then measured on); the rows above keep the paper's 0.59 / 0.65.
+Not in the paper: ``pointnet-tta`` is ``pointnet`` with VertexNet's outputs averaged over
+``TTA_ROTATIONS`` turns about the up axis, and ``pointnet-tuned`` is ``pointnet-tta`` at the
+thresholds in ``weights/pointnet_tuned.json`` (written by ``python -m s23dr.evaluate --sweep
+--sweep-method pointnet-tta --save-thresholds``, from a split other than the one it is then
+measured on). The ablation rows above keep the paper's 0.59 / 0.65 and no rotations.
 
 Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
 ``weights/edge_net`` by default) on first use; the patch sizes follow the loaded models'
@@ -58,6 +60,9 @@ class PipelineConfig:
     vertex_threshold: float = 0.59
     edge_threshold: float = 0.65
     apply_offsets: bool = True
+    #: test-time augmentation (not in the paper): average VertexNet's offset and logit over this
+    #: many turns about the up axis (the ``cpu`` nets are trained with random turns); 1 = off
+    tta_rotations: int = 1
     max_offset: float = 2.0  # m: predicted offsets are clipped to the patch half size
     merge_distance: float = 0.5  # m: refined vertices closer than this are merged (greedy, by confidence)
     #: edges by Gestalt support (no EdgeNet): proposals with ``score`` (pairs.py) at least this;
@@ -171,11 +176,25 @@ class PointNetPipeline:
         net = self.vertex_net
         patches = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))], cfg.vertex_patch,
                                  rng, n_points=net.conf.n_points)
-        offset, _score, logit = self._run(net, patches.points, patches.n_valid)
+        offset, logit = self._refine_outputs(net, patches)
         xyz = cands.centers.copy()
         if cfg.apply_offsets:
             xyz += ctx.from_frame(np.clip(offset, -cfg.max_offset, cfg.max_offset))
         return xyz, 1.0 / (1.0 + np.exp(-logit))
+
+    def _refine_outputs(self, net, patches) -> tuple[np.ndarray, np.ndarray]:
+        """VertexNet offsets (K, 3) and logits (K,), averaged over ``tta_rotations`` turns about +z."""
+        n = max(1, int(self.cfg.tta_rotations))
+        offsets, logits = [], []
+        for k in range(n):
+            c, s = np.cos(2 * np.pi * k / n), np.sin(2 * np.pi * k / n)
+            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=np.float32)
+            points = patches.points.copy()
+            points[..., :3] = points[..., :3] @ rot.T
+            offset, _score, logit = self._run(net, points, patches.n_valid)
+            offsets.append(offset @ rot)  # back to the patch frame
+            logits.append(logit)
+        return np.mean(offsets, axis=0), np.mean(logits, axis=0)
 
     def edge_probabilities(self, ctx: SceneContext, vertices: np.ndarray, props: Proposals,
                            rng: np.random.Generator) -> np.ndarray:
@@ -288,14 +307,24 @@ def load_thresholds(path: str | Path = TUNED_PATH) -> dict[str, float]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path} is missing: make it with `python -m s23dr.evaluate --data DIR --sweep "
-                                f"--save-thresholds {path}` on a split you will not report")
+                                f"--sweep-method pointnet-tta --save-thresholds {path}` on a split you will not report")
     data = json.loads(path.read_text())
     return {k: float(data[k]) for k in ("vertex_threshold", "edge_threshold")}
 
 
+#: test-time rotations of ``pointnet-tta`` / ``pointnet-tuned``: VertexNet val offset error
+#: 0.337 m with 1, 0.324 m with 4, 0.323 m with 8 (docs/RESULTS.md)
+TTA_ROTATIONS = 4
+
+
+@register("pointnet-tta")
+def _tta() -> PointNetPipeline:
+    return pipeline("pointnet-tta", tta_rotations=TTA_ROTATIONS)
+
+
 @register("pointnet-tuned")
 def _tuned() -> PointNetPipeline:
-    return pipeline("pointnet-tuned", **load_thresholds())
+    return pipeline("pointnet-tuned", tta_rotations=TTA_ROTATIONS, **load_thresholds())
 
 
 @register("pointnet-noclass")
