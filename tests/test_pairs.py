@@ -243,8 +243,8 @@ def test_test_time_rotations_make_vertexnet_equivariant(tmp_path):
     turned[..., :3] = pts[..., :3] @ quarter.T
     for n, equivariant in ((1, False), (4, True)):
         pipe = PointNetPipeline(PipelineConfig(vertex_weights=str(tmp_path / "v"), tta_rotations=n, device="cpu"))
-        off, logit = pipe._refine_outputs(pipe.vertex_net, patches)
-        off_t, logit_t = pipe._refine_outputs(pipe.vertex_net, Patches(turned, patches.n_valid))
+        off, logit = pipe.vertex_outputs(pipe.vertex_net, patches)
+        off_t, logit_t = pipe.vertex_outputs(pipe.vertex_net, Patches(turned, patches.n_valid))
         assert np.allclose(off_t, off @ quarter.T, atol=1e-5) == equivariant
         if equivariant:
             np.testing.assert_allclose(logit_t, logit, atol=1e-5)

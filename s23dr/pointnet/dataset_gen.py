@@ -72,6 +72,7 @@ class GenConfig:
     edge_vertices: str = "pipeline"  # "pipeline" | "snapped" | "candidates"
     vertex_weights: str = "vertex_net"  # "pipeline": the VertexNet that refines the candidates
     vertex_threshold: float = 0.59  # "pipeline": as PipelineConfig.vertex_threshold
+    tta_rotations: int = 1  # "pipeline": as PipelineConfig.tta_rotations
     noise: float = 0.15  # m, per axis, on snapped vertices
     keep_false: float = 0.3  # probability a negative candidate survives as a (false) vertex
     merge_distance: float = 0.5  # as PipelineConfig.merge_distance
@@ -94,11 +95,12 @@ _PIPELINES: dict[tuple, Any] = {}  # per process: one loaded VertexNet per (weig
 def _pipeline(cfg: GenConfig) -> Any:
     from .predict import PipelineConfig, PointNetPipeline
 
-    key = (cfg.vertex_weights, cfg.vertex_threshold, cfg.merge_distance, cfg.vertex_patch)
+    key = (cfg.vertex_weights, cfg.vertex_threshold, cfg.tta_rotations, cfg.merge_distance, cfg.vertex_patch)
     if key not in _PIPELINES:
         _PIPELINES[key] = PointNetPipeline(PipelineConfig(
             vertex_weights=cfg.vertex_weights, vertex_threshold=cfg.vertex_threshold, use_edge_classifier=False,
-            merge_distance=cfg.merge_distance, vertex_patch=cfg.vertex_patch, device="cpu"))
+            tta_rotations=cfg.tta_rotations, merge_distance=cfg.merge_distance, vertex_patch=cfg.vertex_patch,
+            device="cpu"))
     return _PIPELINES[key]
 
 
@@ -352,6 +354,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--edge-vertices", choices=("pipeline", "snapped", "candidates"), default=GenConfig.edge_vertices)
     ap.add_argument("--vertex-weights", default=GenConfig.vertex_weights, help="--edge-vertices pipeline: VertexNet")
     ap.add_argument("--vertex-threshold", type=float, default=GenConfig.vertex_threshold)
+    ap.add_argument("--tta-rotations", type=int, default=GenConfig.tta_rotations,
+                    help="--edge-vertices pipeline: VertexNet test-time rotations (4 for pointnet-tuned's vertices)")
     ap.add_argument("--edge-features", choices=sorted(EDGE_FEATURES), default=EdgePatchConfig.features)
     ap.add_argument("--noise", type=float, default=GenConfig.noise)
     ap.add_argument("--keep-false", type=float, default=GenConfig.keep_false)
@@ -365,7 +369,7 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg = GenConfig(n_points=a.n_points, edge_vertices=a.edge_vertices, noise=a.noise, keep_false=a.keep_false,
                     edge_sampling=a.edge_sampling, add_missed=a.add_missed, seed=a.seed, label_radius=a.label_radius,
-                    vertex_weights=a.vertex_weights, vertex_threshold=a.vertex_threshold,
+                    vertex_weights=a.vertex_weights, vertex_threshold=a.vertex_threshold, tta_rotations=a.tta_rotations,
                     edge_patch=EdgePatchConfig(features=a.edge_features))
     kinds = KINDS if a.kind == "both" else (a.kind,)
     generate(a.data, a.out, kinds, cfg, a.workers, a.synth_shard_size)

@@ -176,13 +176,13 @@ class PointNetPipeline:
         net = self.vertex_net
         patches = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))], cfg.vertex_patch,
                                  rng, n_points=net.conf.n_points)
-        offset, logit = self._refine_outputs(net, patches)
+        offset, logit = self.vertex_outputs(net, patches)
         xyz = cands.centers.copy()
         if cfg.apply_offsets:
             xyz += ctx.from_frame(np.clip(offset, -cfg.max_offset, cfg.max_offset))
         return xyz, 1.0 / (1.0 + np.exp(-logit))
 
-    def _refine_outputs(self, net, patches) -> tuple[np.ndarray, np.ndarray]:
+    def vertex_outputs(self, net, patches) -> tuple[np.ndarray, np.ndarray]:
         """VertexNet offsets (K, 3) and logits (K,), averaged over ``tta_rotations`` turns about +z."""
         n = max(1, int(self.cfg.tta_rotations))
         offsets, logits = [], []
