@@ -54,10 +54,11 @@ import numpy as np
 
 from ..sample import Scene, SceneError
 from .candidates import RECOMMENDED, CandidateConfig, Candidates, find_candidates
-from .pairs import PairConfig, balanced_indices, match_vertices, pair_labels, proposal_recall, propose_pairs
-from .patches import VERTEX_CHANNELS, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches, vertex_targets
 from .config import EDGE_FEATURES
-from .predict import merge_vertices
+from .pairs import PairConfig, balanced_indices, match_vertices, pair_labels, proposal_recall, propose_pairs
+from .patches import (VERTEX_CHANNELS, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches,
+                      vertex_targets)
+from .predict import PipelineConfig, PointNetPipeline, merge_vertices
 
 log = logging.getLogger("s23dr.pointnet.dataset_gen")
 
@@ -71,11 +72,11 @@ class GenConfig:
     n_points: int = 1024  # points per patch written (train.py resamples to its model's n_points)
     edge_vertices: str = "pipeline"  # "pipeline" | "snapped" | "candidates"
     vertex_weights: str = "vertex_net"  # "pipeline": the VertexNet that refines the candidates
-    vertex_threshold: float = 0.59  # "pipeline": as PipelineConfig.vertex_threshold
-    tta_rotations: int = 1  # "pipeline": as PipelineConfig.tta_rotations
+    vertex_threshold: float = PipelineConfig.vertex_threshold  # "pipeline": the VertexNet's threshold
+    tta_rotations: int = PipelineConfig.tta_rotations  # "pipeline": its test-time rotations
     noise: float = 0.15  # m, per axis, on snapped vertices
     keep_false: float = 0.3  # probability a negative candidate survives as a (false) vertex
-    merge_distance: float = 0.5  # as PipelineConfig.merge_distance
+    merge_distance: float = PipelineConfig.merge_distance
     label_radius: float = 1.0  # m: pair end <-> GT vertex matching radius (not in the paper)
     edge_sampling: str = "all"  # "all" | "balanced"
     neg_per_pos: float = 1.0  # "balanced": negatives per positive
@@ -89,12 +90,10 @@ class GenConfig:
 
 # --------------------------------------------------------------------------- one scene
 
-_PIPELINES: dict[tuple, Any] = {}  # per process: one loaded VertexNet per (weights, config)
+_PIPELINES: dict[tuple, PointNetPipeline] = {}  # per process: one loaded VertexNet per (weights, config)
 
 
-def _pipeline(cfg: GenConfig) -> Any:
-    from .predict import PipelineConfig, PointNetPipeline
-
+def _pipeline(cfg: GenConfig) -> PointNetPipeline:
     key = (cfg.vertex_weights, cfg.vertex_threshold, cfg.tta_rotations, cfg.merge_distance, cfg.vertex_patch)
     if key not in _PIPELINES:
         _PIPELINES[key] = PointNetPipeline(PipelineConfig(

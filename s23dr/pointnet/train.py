@@ -2,9 +2,10 @@
 
 Data: a folder of ``*.safetensors`` shards written by ``patches.py``. Vertex shards hold
 ``points`` (P, N, 11) float32, ``is_vertex`` (P,) and ``offset`` (P, 3); edge shards hold
-``points`` (P, N, 6) (or 10 with ``--edge-features xyz_rgb_gestalt``) and ``label`` (P,). Optional in both: ``n_valid`` (P,) int, the number of
-real points at the front of each patch (the rest being repeats, as ``models.pad_points``
-writes them), and ``vertex_class`` (P,). Channels 0:3 are xyz in metres with up = +z.
+``points`` (P, N, 6) (10 with ``--edge-features xyz_rgb_gestalt``) and ``label`` (P,).
+Optional in both: ``n_valid`` (P,) int, the number of real points at the front of each patch
+(the rest being repeats, as ``models.pad_points`` writes them), and ``vertex_class`` (P,).
+Channels 0:3 are xyz in metres with up = +z.
 
 Outputs under ``--out``: ``checkpoints/last.{safetensors,json}`` + ``last_optim.pt`` every
 epoch (``--resume`` continues from them), ``checkpoints/best.*`` (lowest val loss),
