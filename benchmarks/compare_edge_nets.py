@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from s23dr.data import iter_rows  # noqa: E402
 from s23dr.metric import hss  # noqa: E402
+from s23dr.pointnet.multiview import MultiViewConfig  # noqa: E402
 from s23dr.pointnet.predict import ScoredScene, pipeline  # noqa: E402
 from s23dr.sample import Scene  # noqa: E402
 
@@ -34,13 +35,16 @@ def main() -> None:
     ap.add_argument("--vertex-weights", default="vertex_net")
     ap.add_argument("--vertex-threshold", type=float, default=0.59)
     ap.add_argument("--tta", type=int, default=1, help="VertexNet test-time rotations (PipelineConfig.tta_rotations)")
+    ap.add_argument("--multiview", action="store_true", help="triangulate the vertices (PipelineConfig.multiview)")
+    ap.add_argument("--dot-candidates", action="store_true", help="with --multiview: add candidates from dots")
     ap.add_argument("--grid", default="0.05:0.95:0.05", help="edge thresholds a:b:step")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     a, b, step = (float(x) for x in args.grid.split(":"))
     grid = np.round(np.arange(a, b + step / 2, step), 4)
+    mv = MultiViewConfig(candidates=args.dot_candidates) if args.multiview else None
     base = pipeline("pointnet-vertexclass", use_edge_classifier=False, vertex_weights=args.vertex_weights,
-                    tta_rotations=args.tta)
+                    tta_rotations=args.tta, multiview=mv)
     nets = {w: pipeline("pointnet", vertex_weights=args.vertex_weights, edge_weights=w) for w in args.edge_weights}
     no_net: list[float] = []
     scores = {w: np.zeros((0, len(grid))) for w in nets}

@@ -6,7 +6,7 @@
                              [--json FILE] [--figures DIR] [--submission FILE]
     python -m s23dr.evaluate --data DIR --ablation [--no-sweep] [--limit N] [--workers J]
                              [--json FILE] [--figures DIR]
-    python -m s23dr.evaluate --data DIR --sweep [--sweep-method pointnet] [--hold best|paper]
+    python -m s23dr.evaluate --data DIR --sweep [--sweep-method pointnet] [--hold best|paper|joint]
                              [--vertex-grid 0.05:0.95:0.05] [--edge-grid 0.4,0.5,0.65] ...
 
 Every method runs through ``s23dr.runner`` (parallel, one result per row, failures scored
@@ -29,7 +29,9 @@ Threshold sweeps (``sweep_thresholds``) need a method that follows ``ThresholdPi
 ``score(scene)`` runs the threshold-independent work once, ``assemble(scored, v, e)`` makes
 the wireframe for thresholds ``v``/``e`` cheaply. The vertex sweep holds the edge threshold
 at the paper's 0.65; the edge sweep holds the vertex threshold at the vertex sweep's best
-(``--hold best``, default) or at the paper's 0.59 (``--hold paper``). Both curves (mean HSS,
+(``--hold best``, default) or at the paper's 0.59 (``--hold paper``); ``--hold joint`` scores
+every (vertex, edge) pair of the grids, takes the best pair and holds its vertex threshold
+(``joint_threshold.png``: the HSS map). Both curves (mean HSS,
 F1, IoU, edge precision/recall per threshold) go to ``--figures`` as
 ``vertex_threshold.png``, ``edge_threshold.png`` and ``threshold_sweep.json`` (and into
 ``--json``); the best thresholds are printed.
@@ -383,7 +385,10 @@ ABLATION: tuple[tuple[str, str], ...] = (
     ("Our method", "pointnet-noclass"),
     ("+ vertex classification", "pointnet-vertexclass"),
     ("+ edge classification", "pointnet"),
-    ("+ test-time rotations, thresholds tuned elsewhere", "pointnet-tuned"),  # not in the paper
+    # not in the paper: the shipped entry's additions, one at a time
+    ("+ test-time rotations", "pointnet-tta"),
+    ("+ multi-view triangulation", "pointnet-mv"),
+    ("+ thresholds tuned elsewhere", "pointnet-tuned"),
 )
 #: the paper's Table I (its validation split; compare within a table only)
 PAPER_TABLE_I: dict[str, dict[str, float]] = {
@@ -635,6 +640,12 @@ def _edge_row(item: tuple[Any, int]) -> list[tuple[float, ...]]:
     return grid.row(i)
 
 
+def _grid_metrics(grid: _SceneGrid) -> np.ndarray:
+    """Metrics of every grid point of one scene: (n_vertex, n_edge, len(SWEEP_METRICS))."""
+    n_v, n_e = grid.index.shape
+    return np.asarray([[grid.metric(i, j) for j in range(n_e)] for i in range(n_v)], dtype=float)
+
+
 def _best(thresholds: Sequence[float], values: Sequence[float], prefer: float) -> int:
     """Index of the highest value; ties go to the threshold nearest ``prefer``."""
     v = np.asarray(values, dtype=float)
@@ -693,7 +704,10 @@ def sweep_thresholds(
     Each scene is scored once (``ThresholdPipeline.score``) and assembled for every grid
     point in a worker process. The vertex curve holds the edge threshold at the paper's
     value; the edge curve holds the vertex threshold at the vertex curve's best
-    (``hold="best"``) or the paper's (``hold="paper"``). A scene that fails scores the empty
+    (``hold="best"``) or the paper's (``hold="paper"``), or the vertex threshold of the best
+    pair of the full grid (``hold="joint"``, which adds ``"joint"``: the mean HSS map
+    ``hss[i][j]`` over ``vertex_thresholds`` x ``edge_thresholds`` and ``best_vertex``,
+    ``best_edge``, ``best_hss``). A scene that fails scores the empty
     solution at every threshold. Returns ``{"status": "ok", "method", "n", "n_failed",
     "vertex": curve, "edge": curve, "paper": PAPER_THRESHOLDS, "seconds_per_scene"}``
     (a curve: ``thresholds``, per-threshold ``hss``/``f1``/``iou``/``edge_precision``/
@@ -705,8 +719,8 @@ def sweep_thresholds(
 
     from .methods import available
 
-    if hold not in ("best", "paper"):
-        raise ValueError(f"hold must be 'best' or 'paper', not {hold!r}")
+    if hold not in ("best", "paper", "joint"):
+        raise ValueError(f"hold must be 'best', 'paper' or 'joint', not {hold!r}")
     pv, pe = PAPER_THRESHOLDS["vertex"], PAPER_THRESHOLDS["edge"]
     v_grid = parse_grid(None if vertex_grid is None else ",".join(map(str, vertex_grid)), pv)
     e_grid = parse_grid(None if edge_grid is None else ",".join(map(str, edge_grid)), pe)
@@ -748,17 +762,30 @@ def sweep_thresholds(
         return {"status": "n/a", "method": method, "reason": "no scene with GT"}
     vertex = _curve(v_grid, [r["vertex"] for r in results], {"edge_threshold": pe}, prefer=pv)
     v_held = pv if hold == "paper" else vertex["best"]
+    joint = None
     if hold == "paper":
         edge_rows = [r["edge"] for r in results]
+    elif hold == "joint":
+        full = np.stack(list(_map(_grid_metrics, (r.pop("grid") for r in results), workers)))  # (S, V, E, M)
+        hss_map = full[..., 0].mean(axis=0)
+        flat = np.flatnonzero(hss_map >= hss_map.max() - 1e-12)  # ties: nearest the paper's pair
+        dist = [abs(v_grid[k // len(e_grid)] - pv) + abs(e_grid[k % len(e_grid)] - pe) for k in flat]
+        i, j = divmod(int(flat[int(np.argmin(dist))]), len(e_grid))
+        v_held = v_grid[i]
+        edge_rows = [list(map(tuple, f[i])) for f in full]
+        joint = {"vertex_thresholds": list(v_grid), "edge_thresholds": list(e_grid), "hss": hss_map.tolist(),
+                 "best_vertex": float(v_grid[i]), "best_edge": float(e_grid[j]), "best_hss": float(hss_map[i, j])}
     else:
         i = v_grid.index(v_held)
         edge_rows = list(_map(_edge_row, ((r.pop("grid"), i) for r in results), workers))
     edge = _curve(e_grid, edge_rows, {"vertex_threshold": v_held}, prefer=pe)
+    if joint is not None:  # the edge curve's best is the joint best's edge threshold (up to ties)
+        edge["best"], edge["best_hss"] = joint["best_edge"], joint["best_hss"]
     secs = [r["seconds"] for r in results if not r["failed"]]
     return {
         "status": "ok", "method": method, "hold": hold, "n": len(results),
         "n_failed": sum(r["failed"] for r in results), "paper": dict(PAPER_THRESHOLDS),
-        "vertex": vertex, "edge": edge,
+        "vertex": vertex, "edge": edge, **({"joint": joint} if joint is not None else {}),
         "seconds_per_scene": float(np.mean(secs)) if secs else None,
         "wall_seconds": time.monotonic() - t0,
         "failures": [{"order_id": r["order_id"], "reason": r["reason"]} for r in results if r["failed"]][:50],
@@ -766,10 +793,15 @@ def sweep_thresholds(
 
 
 def best_thresholds(sweep: Mapping[str, Any], source: str) -> dict[str, Any]:
-    """The sweep's best vertex and edge thresholds (what ``pointnet-tuned`` reads), with their provenance."""
+    """The sweep's best vertex and edge thresholds (what ``pointnet-tuned`` reads), with their provenance.
+
+    The joint grid's best pair when the sweep has one, else the vertex curve's best and the
+    edge curve's best at the vertex threshold it held.
+    """
     v, e = sweep["vertex"], sweep["edge"]
-    return {"vertex_threshold": v["best"], "edge_threshold": e["best"], "method": sweep.get("method"),
-            "hss": e["best_hss"], "n_scenes": sweep.get("n"), "source": source,
+    vertex = sweep["joint"]["best_vertex"] if sweep.get("joint") else v["best"]
+    return {"vertex_threshold": vertex, "edge_threshold": e["best"], "method": sweep.get("method"),
+            "hss": e["best_hss"], "n_scenes": sweep.get("n"), "source": source, "hold": sweep.get("hold"),
             "note": "chosen by python -m s23dr.evaluate --sweep on this source; report on another split"}
 
 
@@ -787,6 +819,10 @@ def format_sweep(sweep: Mapping[str, Any]) -> str:
             lines.append(f"  {t:>5.2f} {c['hss'][n]:>7.4f} {c['f1'][n]:>7.4f} {c['iou'][n]:>7.4f} "
                          f"{c['edge_precision'][n]:>7.3f} {c['edge_recall'][n]:>7.3f}{mark}")
     v, e, paper = sweep["vertex"], sweep["edge"], sweep["paper"]
+    if sweep.get("joint"):
+        jt = sweep["joint"]
+        lines.append(f"joint grid ({len(jt['vertex_thresholds'])} x {len(jt['edge_thresholds'])}): best vertex "
+                     f"{jt['best_vertex']:.2f}, edge {jt['best_edge']:.2f} (HSS {jt['best_hss']:.4f})")
     lines.append(f"best vertex threshold {v['best']:.2f} (HSS {v['best_hss']:.4f}; paper {paper['vertex']:.2f})")
     lines.append(f"best edge threshold {e['best']:.2f} (HSS {e['best_hss']:.4f} at vertex threshold "
                  f"{e['vertex_threshold']:.2f}; paper {paper['edge']:.2f})")
@@ -825,7 +861,30 @@ def sweep_figures(sweep: Mapping[str, Any], folder: str | Path) -> list[Path]:
         fig.savefig(p, dpi=120)
         plt.close(fig)
         paths.append(p)
+    if sweep.get("joint"):
+        paths.append(_joint_figure(sweep, folder / "joint_threshold.png"))
     return paths
+
+
+def _joint_figure(sweep: Mapping[str, Any], path: Path) -> Path:
+    """Mean HSS over the (vertex, edge) threshold grid, the best pair and the paper's marked."""
+    import matplotlib.pyplot as plt
+
+    jt = sweep["joint"]
+    v, e, h = np.asarray(jt["vertex_thresholds"]), np.asarray(jt["edge_thresholds"]), np.asarray(jt["hss"])
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    im = ax.pcolormesh(e, v, h, shading="nearest", cmap="viridis")
+    fig.colorbar(im, ax=ax, label="mean HSS")
+    ax.plot(jt["best_edge"], jt["best_vertex"], "w*", ms=12, label=f"best {jt['best_hss']:.3f}")
+    ax.plot(sweep["paper"]["edge"], sweep["paper"]["vertex"], "rx", ms=9, label="paper")
+    ax.set_xlabel("edge classifier threshold")
+    ax.set_ylabel("vertex classifier threshold")
+    ax.set_title(f"{sweep['method']}: HSS over both thresholds (n={sweep['n']})", fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 # --------------------------------------------------------------------------- figures
@@ -937,8 +996,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--vertex-grid", help="vertex thresholds: a:b:step or x,y,...  (default 0.05:0.95:0.05, "
                                          "plus the paper's 0.59)")
     p.add_argument("--edge-grid", help="edge thresholds, as --vertex-grid (plus the paper's 0.65)")
-    p.add_argument("--hold", choices=("best", "paper"), default="best",
-                   help="vertex threshold the edge sweep holds: the vertex sweep's best (default) or 0.59")
+    p.add_argument("--hold", choices=("best", "paper", "joint"), default="best",
+                   help="vertex threshold the edge sweep holds: the vertex sweep's best (default), 0.59, or "
+                        "that of the best pair of the full grid (joint; --save-thresholds then saves that pair)")
     p.add_argument("--save-thresholds", type=Path,
                    help="write the sweep's best thresholds here (e.g. weights/pointnet_tuned.json for pointnet-tuned)")
     p.add_argument("--limit", type=int, help="first N rows only")

@@ -109,7 +109,8 @@ def _no_weights(scene):
 
 
 STANDINS = {"baseline": _drop3, "baseline-tuned": _shift, "pointnet-noclass": _extra,
-            "pointnet-vertexclass": lambda s: s.gt, "pointnet": lambda s: s.gt, "pointnet-tuned": lambda s: s.gt}
+            "pointnet-vertexclass": lambda s: s.gt, "pointnet": lambda s: s.gt, "pointnet-tta": lambda s: s.gt,
+            "pointnet-mv": lambda s: s.gt, "pointnet-tuned": lambda s: s.gt}
 
 
 @pytest.fixture
@@ -133,7 +134,8 @@ def test_ablation_table_on_two_scenes(registry):
     report = evaluate.ablation(data, workers=1, progress=False)
     table = {e["method"]: e for e in report["table"]}
     assert [e["method"] for e in report["table"]] == [m for _, m in evaluate.ABLATION]
-    assert [e["label"] for e in report["table"]][-2:] == ["+ edge classification", "+ test-time rotations, thresholds tuned elsewhere"]
+    assert [e["label"] for e in report["table"]][-4:] == ["+ edge classification", "+ test-time rotations",
+                                                          "+ multi-view triangulation", "+ thresholds tuned elsewhere"]
     assert all(e["status"] == "ok" and e["n"] == 2 for e in table.values())
     full, tuned, base, noclass = (table[m] for m in ("pointnet", "baseline-tuned", "baseline", "pointnet-noclass"))
     assert full["hss"] == pytest.approx(1.0) and full["edge_precision"] == 1.0 and full["edge_recall"] == 1.0
@@ -152,7 +154,7 @@ def test_ablation_table_on_two_scenes(registry):
     for label, _ in evaluate.ABLATION:
         assert label in text
     assert "edge P" in text and "HSS ratio pointnet / baseline-tuned" in text and "(paper 1.227)" in text
-    assert len(report["records"]) == 12 and all("edge_precision" in r for r in report["records"])
+    assert len(report["records"]) == 2 * len(evaluate.ABLATION) and all("edge_precision" in r for r in report["records"])
 
 
 def test_ablation_unavailable_methods_are_na_rows(registry, monkeypatch):
@@ -257,6 +259,44 @@ def test_sweep_holds_the_best_vertex_threshold_not_the_papers(registry):
     assert paper["vertex"] == best["vertex"]
 
 
+class JointStandin(SweepStandin):
+    """GT edges at 0.6 (all lost at the held 0.65), half the GT vertices at 0.45: only a joint search finds (<=0.45, <=0.6)."""
+
+    def score(self, scene: Scene) -> _Scored:
+        s = super().score(scene)
+        n = len(scene.gt.vertices)
+        s.vprob[: n // 2] = 0.45
+        s.eprob[: len(scene.gt.edges)] = 0.6
+        return s
+
+
+def test_joint_sweep_finds_the_best_pair_that_one_at_a_time_misses(registry, tmp_path):
+    from s23dr.metric import hss
+
+    registry("pointnet", JointStandin)
+    grid = (0.2, 0.4, 0.5, 0.6, 0.7)
+    one = evaluate.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, progress=False)
+    assert max(one["vertex"]["hss"]) == 0.0 and one["vertex"]["best"] == 0.59  # every GT edge lost at 0.65
+    assert one["edge"]["best_hss"] < 0.9
+    sw = evaluate.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, hold="joint", progress=False)
+    jt = sw["joint"]
+    assert (jt["best_vertex"], jt["best_edge"]) == (0.4, 0.6) and jt["best_hss"] == pytest.approx(1.0)
+    assert sw["edge"]["vertex_threshold"] == 0.4 and sw["edge"]["best"] == 0.6
+    assert sw["vertex"] == one["vertex"]  # the held-edge curve is unchanged
+    # every cell is the mean of the per-scene HSS that assemble() gives there
+    pipe = JointStandin()
+    scenes = [Scene.from_row(r) for r in rows(2)]
+    for i, v in enumerate(jt["vertex_thresholds"]):
+        for j, e in enumerate(jt["edge_thresholds"]):
+            wfs = [pipe.assemble(pipe.score(sc), v, e) for sc in scenes]
+            want = np.mean([hss(w.vertices, w.edges, sc.gt.vertices, sc.gt.edges).hss for w, sc in zip(wfs, scenes)])
+            assert jt["hss"][i][j] == pytest.approx(want, abs=1e-9)
+    assert "joint grid (6 x 6): best vertex 0.40, edge 0.60" in evaluate.format_sweep(sw)
+    assert evaluate.best_thresholds(sw, "src")["vertex_threshold"] == 0.4
+    paths = evaluate.sweep_figures(sw, tmp_path)
+    assert (tmp_path / "joint_threshold.png") in paths and (tmp_path / "joint_threshold.png").stat().st_size > 0
+
+
 def test_sweep_of_a_method_without_the_protocol_is_na(registry):
     registry("pointnet", lambda: _Fn(_drop3))
     sw = evaluate.sweep_thresholds(rows(2), "pointnet", vertex_grid=(0.5,), edge_grid=(0.5,), progress=False)
@@ -277,7 +317,7 @@ def test_command_line_ablation_with_sweeps(registry, tmp_path, capsys):
     assert "Table I" in out and "+ vertex classification" in out and "HSS ratio pointnet / baseline" in out
     assert "best vertex threshold 0.59" in out and "best edge threshold 0.65" in out
     report = json.loads((tmp_path / "r.json").read_text())
-    assert [e["status"] for e in report["ablation"]["table"]] == ["ok"] * 6
+    assert [e["status"] for e in report["ablation"]["table"]] == ["ok"] * len(evaluate.ABLATION)
     assert report["sweep"]["vertex"]["thresholds"] == [0.1, 0.3, 0.5, 0.59, 0.7, 0.9]
     assert report["sweep"]["n"] == 2
     for name in ("vertex_threshold.png", "edge_threshold.png", "hss_hist.png"):

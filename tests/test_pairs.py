@@ -213,7 +213,7 @@ def test_missing_weights_message(tmp_path):
 
 
 def test_merge_vertices_greedy():
-    from s23dr.pointnet.predict import merge_vertices
+    from s23dr.pointnet.merge import merge_vertices
 
     # a chain 0.4 m apart: greedy merging keeps two vertices where connected components would keep one
     xyz = np.array([[0.0, 0, 0], [0.4, 0, 0], [0.8, 0, 0], [5, 0, 0]])

@@ -58,7 +58,9 @@ from .config import EDGE_FEATURES
 from .pairs import PairConfig, balanced_indices, match_vertices, pair_labels, proposal_recall, propose_pairs
 from .patches import (VERTEX_CHANNELS, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches,
                       vertex_targets)
-from .predict import PipelineConfig, PointNetPipeline, merge_vertices
+from .multiview import MultiViewConfig
+from .merge import merge_vertices
+from .predict import PipelineConfig, PointNetPipeline
 
 log = logging.getLogger("s23dr.pointnet.dataset_gen")
 
@@ -74,6 +76,7 @@ class GenConfig:
     vertex_weights: str = "vertex_net"  # "pipeline": the VertexNet that refines the candidates
     vertex_threshold: float = PipelineConfig.vertex_threshold  # "pipeline": the VertexNet's threshold
     tta_rotations: int = PipelineConfig.tta_rotations  # "pipeline": its test-time rotations
+    multiview: MultiViewConfig | None = PipelineConfig.multiview  # "pipeline": triangulate its vertices
     noise: float = 0.15  # m, per axis, on snapped vertices
     keep_false: float = 0.3  # probability a negative candidate survives as a (false) vertex
     merge_distance: float = PipelineConfig.merge_distance
@@ -94,12 +97,13 @@ _PIPELINES: dict[tuple, PointNetPipeline] = {}  # per process: one loaded Vertex
 
 
 def _pipeline(cfg: GenConfig) -> PointNetPipeline:
-    key = (cfg.vertex_weights, cfg.vertex_threshold, cfg.tta_rotations, cfg.merge_distance, cfg.vertex_patch)
+    key = (cfg.vertex_weights, cfg.vertex_threshold, cfg.tta_rotations, cfg.merge_distance, cfg.vertex_patch,
+           cfg.multiview)
     if key not in _PIPELINES:
         _PIPELINES[key] = PointNetPipeline(PipelineConfig(
             vertex_weights=cfg.vertex_weights, vertex_threshold=cfg.vertex_threshold, use_edge_classifier=False,
             tta_rotations=cfg.tta_rotations, merge_distance=cfg.merge_distance, vertex_patch=cfg.vertex_patch,
-            device="cpu"))
+            multiview=cfg.multiview, device="cpu"))
     return _PIPELINES[key]
 
 
@@ -310,10 +314,16 @@ def generate(data: str, out: str | os.PathLike, kinds: tuple[str, ...], cfg: Gen
             results.append(_work(j))
             bar.update()
     else:
-        with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
+        pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
+        done = False
+        try:
             for r in pool.imap_unordered(_work, jobs):
                 results.append(r)
                 bar.update()
+            done = True
+        finally:  # let finished workers exit: a SIGTERM makes pycolmap's signal handler print a stack trace
+            pool.close() if done else pool.terminate()
+            pool.join()
     bar.close()
     summary = summarize(results)
     if summary:
@@ -355,6 +365,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--vertex-threshold", type=float, default=GenConfig.vertex_threshold)
     ap.add_argument("--tta-rotations", type=int, default=GenConfig.tta_rotations,
                     help="--edge-vertices pipeline: VertexNet test-time rotations (4 for pointnet-tuned's vertices)")
+    ap.add_argument("--multiview", action="store_true",
+                    help="--edge-vertices pipeline: triangulate the vertices from the Gestalt dots (multiview.py)")
     ap.add_argument("--edge-features", choices=sorted(EDGE_FEATURES), default=EdgePatchConfig.features)
     ap.add_argument("--noise", type=float, default=GenConfig.noise)
     ap.add_argument("--keep-false", type=float, default=GenConfig.keep_false)
@@ -369,6 +381,7 @@ def main(argv: list[str] | None = None) -> None:
     cfg = GenConfig(n_points=a.n_points, edge_vertices=a.edge_vertices, noise=a.noise, keep_false=a.keep_false,
                     edge_sampling=a.edge_sampling, add_missed=a.add_missed, seed=a.seed, label_radius=a.label_radius,
                     vertex_weights=a.vertex_weights, vertex_threshold=a.vertex_threshold, tta_rotations=a.tta_rotations,
+                    multiview=MultiViewConfig() if a.multiview else None,
                     edge_patch=EdgePatchConfig(features=a.edge_features))
     kinds = KINDS if a.kind == "both" else (a.kind,)
     generate(a.data, a.out, kinds, cfg, a.workers, a.synth_shard_size)

@@ -13,10 +13,12 @@ Ablation rows of the paper's Table I (``use_vertex_classifier``, ``use_edge_clas
 - ``pointnet``: "+ edge classification": both networks.
 
 Not in the paper: ``pointnet-tta`` is ``pointnet`` with VertexNet's outputs averaged over
-``TTA_ROTATIONS`` turns about the up axis, and ``pointnet-tuned`` is ``pointnet-tta`` at the
-thresholds in ``weights/pointnet_tuned.json`` (written by ``python -m s23dr.evaluate --sweep
---sweep-method pointnet-tta --save-thresholds``, from a split other than the one it is then
-measured on). The ablation rows above keep the paper's 0.59 / 0.65 and no rotations.
+``TTA_ROTATIONS`` turns about the up axis; ``pointnet-mv`` adds the multi-view refinement
+(``multiview.py``: the refined vertices triangulated from the Gestalt vertex dots);
+``pointnet-tuned`` is ``pointnet-mv`` at the thresholds in ``weights/pointnet_tuned.json``
+(written by ``python -m s23dr.evaluate --sweep --sweep-method pointnet-mv --save-thresholds``,
+from a split other than the one it is then measured on). The paper's rows keep its 0.59 / 0.65,
+no rotations and no triangulation.
 
 Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
 ``weights/edge_net`` by default) on first use; the patch sizes follow the loaded models'
@@ -38,11 +40,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..methods import register
 from ..sample import Scene, Wireframe
-from .candidates import RECOMMENDED, CandidateConfig, Candidates, find_candidates
+from .candidates import RECOMMENDED, CandidateConfig, Candidates, concat_candidates, find_candidates
+from .merge import merge_vertices
+from .multiview import MultiViewConfig, dot_candidates, triangulate
 from .pairs import PairConfig, Proposals, collinear_redundant, propose_pairs
 from .patches import EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches
 
@@ -64,6 +67,9 @@ class PipelineConfig:
     #: many turns about the up axis (the ``cpu`` nets are trained with random turns); 1 = off
     tta_rotations: int = 1
     max_offset: float = 2.0  # m: predicted offsets are clipped to the patch half size
+    #: multi-view refinement (not in the paper, multiview.py): triangulate the refined vertices
+    #: from the Gestalt vertex dots; None = off
+    multiview: MultiViewConfig | None = None
     merge_distance: float = 0.5  # m: refined vertices closer than this are merged (greedy, by confidence)
     #: edges by Gestalt support (no EdgeNet): proposals with ``score`` (pairs.py) at least this;
     #: 1.4 is best among 0.9..1.5 on 25 synthetic val scenes of each variant (not in the paper)
@@ -78,33 +84,6 @@ class PipelineConfig:
     vertex_patch: VertexPatchConfig = field(default_factory=VertexPatchConfig)
     edge_patch: EdgePatchConfig = field(default_factory=EdgePatchConfig)
     pairs: PairConfig = field(default_factory=PairConfig)
-
-
-def merge_vertices(xyz: np.ndarray, weight: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
-    """Greedy merging: the most confident unassigned vertex absorbs the unassigned ones within ``distance``.
-
-    Returns merged positions (weighted means) and the group of each input vertex. Unlike
-    connected components of the radius graph, chains of close vertices do not collapse.
-    """
-    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-    n = len(xyz)
-    group = np.full(n, -1, dtype=np.int64)
-    if n == 0:
-        return xyz, group
-    w = np.maximum(np.asarray(weight, dtype=np.float64).reshape(-1), 1e-6)
-    nbrs = cKDTree(xyz).query_ball_point(xyz, r=distance)
-    g = 0
-    for i in np.argsort(-w, kind="stable"):
-        if group[i] >= 0:
-            continue
-        nb = np.asarray(nbrs[i], dtype=np.int64)
-        nb = nb[group[nb] < 0]
-        group[nb] = g
-        g += 1
-    sums = np.zeros((g, 3))
-    np.add.at(sums, group, xyz * w[:, None])
-    wsum = np.bincount(group, weights=w, minlength=g)
-    return sums / wsum[:, None], group
 
 
 class PointNetPipeline:
@@ -180,6 +159,8 @@ class PointNetPipeline:
         xyz = cands.centers.copy()
         if cfg.apply_offsets:
             xyz += ctx.from_frame(np.clip(offset, -cfg.max_offset, cfg.max_offset))
+        if cfg.multiview is not None:
+            xyz = triangulate(ctx.scene, xyz, cfg.multiview)[0]
         return xyz, 1.0 / (1.0 + np.exp(-logit))
 
     def vertex_outputs(self, net, patches) -> tuple[np.ndarray, np.ndarray]:
@@ -234,6 +215,9 @@ class PointNetPipeline:
         t0 = time.perf_counter()
         ctx = SceneContext(scene)
         cands = find_candidates(scene, self.cfg.candidates)
+        mv = self.cfg.multiview
+        if mv is not None and mv.candidates and self.cfg.use_vertex_classifier:
+            cands = concat_candidates(cands, dot_candidates(scene, cands.centers, mv))
         t1 = time.perf_counter()
         xyz, prob = self.refine(ctx, cands, np.random.default_rng(self.cfg.seed))
         t2 = time.perf_counter()
@@ -307,7 +291,7 @@ def load_thresholds(path: str | Path = TUNED_PATH) -> dict[str, float]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path} is missing: make it with `python -m s23dr.evaluate --data DIR --sweep "
-                                f"--sweep-method pointnet-tta --save-thresholds {path}` on a split you will not report")
+                                f"--sweep-method pointnet-mv --save-thresholds {path}` on a split you will not report")
     data = json.loads(path.read_text())
     return {k: float(data[k]) for k in ("vertex_threshold", "edge_threshold")}
 
@@ -322,9 +306,18 @@ def _tta() -> PointNetPipeline:
     return pipeline("pointnet-tta", tta_rotations=TTA_ROTATIONS)
 
 
+#: multi-view refinement of ``pointnet-mv`` / ``pointnet-tuned`` (multiview.py)
+MULTIVIEW = MultiViewConfig()
+
+
+@register("pointnet-mv")
+def _mv() -> PointNetPipeline:
+    return pipeline("pointnet-mv", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW)
+
+
 @register("pointnet-tuned")
 def _tuned() -> PointNetPipeline:
-    return pipeline("pointnet-tuned", tta_rotations=TTA_ROTATIONS, **load_thresholds())
+    return pipeline("pointnet-tuned", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW, **load_thresholds())
 
 
 @register("pointnet-noclass")

@@ -1,0 +1,144 @@
+"""Multi-view refinement: triangulating vertices from Gestalt dots, and candidates from dots alone."""
+from __future__ import annotations
+
+import numpy as np
+
+from s23dr.colors import GESTALT
+from s23dr.geometry import Camera, look_at
+from s23dr.pointnet.multiview import MultiViewConfig, dot_candidates, scene_dots, triangulate
+from s23dr.sample import Points, Scene, View
+
+TRUE = np.array([[1.0, 2.0, 5.0], [-2.0, 1.5, 4.0]])  # two roof vertices, world metres, up = +z
+SIZE = (512, 384)
+
+
+def _scene(dots_per_view: list[np.ndarray], n_views: int = 4, points: np.ndarray | None = None) -> Scene:
+    """Cameras on a 20 m circle looking at the origin; view ``i`` has apex dots (r = 3 px) at ``dots_per_view[i]``."""
+    w, h = SIZE
+    K = np.array([[480.0, 0, w / 2], [0, 480.0, h / 2], [0, 0, 1]])
+    views = []
+    for i in range(n_views):
+        a = 2 * np.pi * i / n_views
+        R, t = look_at(np.array([20 * np.cos(a), 20 * np.sin(a), 2.0]), np.array([0.0, 0.0, 3.0]),
+                       np.array([0.0, 0.0, 1.0]))
+        cam = Camera(K, R, t, w, h)
+        g = np.zeros((h, w, 3), np.uint8)
+        g[:] = GESTALT["unclassified"]
+        for p in dots_per_view[i] if i < len(dots_per_view) else []:
+            uv, _ = cam.project(np.asarray(p, dtype=np.float64)[None])
+            x, y = np.floor(uv[0]).astype(int)
+            g[y - 3 : y + 4, x - 3 : x + 4] = GESTALT["apex"]
+        views.append(View(f"v{i}", g, g.copy(), np.zeros((h, w), np.float32), cam, cam, np.zeros(0, np.int64)))
+    pts = np.zeros((1, 3)) if points is None else points
+    n = len(pts)
+    return Scene("toy", views, Points(pts, np.zeros((n, 3), np.uint8), np.arange(n), np.ones(n)),
+                 np.array([0.0, 0.0, 1.0]), "2025")
+
+
+def test_triangulation_recovers_a_vertex_seen_in_several_views():
+    scene = _scene([TRUE] * 4)
+    x0 = TRUE + np.array([[0.3, -0.25, 0.2], [-0.2, 0.3, -0.3]])
+    x, n_used = triangulate(scene, x0)
+    assert (n_used == 4).all()
+    assert np.linalg.norm(x - TRUE, axis=1).max() < 0.05  # from ~0.4 m off
+    assert np.linalg.norm(x0 - TRUE, axis=1).min() > 0.35
+
+
+def test_a_vertex_seen_once_keeps_its_estimate():
+    scene = _scene([TRUE[:1], TRUE[:1], TRUE[1:], []])  # vertex 1 is a dot in view 2 only
+    x0 = TRUE + 0.3
+    x, n_used = triangulate(scene, x0)
+    assert n_used[0] == 2 and n_used[1] == 0
+    assert np.allclose(x[1], x0[1])
+    assert np.linalg.norm(x[0] - TRUE[0]) < 0.1
+
+
+def test_a_far_dot_is_not_matched_and_a_wrong_near_one_is_gated():
+    wrong = TRUE[0] + np.array([0.0, 0.0, 0.7])  # a dot 0.7 m above the vertex, in view 3 only
+    scene = _scene([TRUE[:1], TRUE[:1], TRUE[:1], wrong[None]])
+    x, n_used = triangulate(scene, TRUE[:1] + 0.2)
+    assert n_used[0] == 3  # view 3's dot lies within match_m of the estimate but not of the rays' point
+    assert np.linalg.norm(x[0] - TRUE[0]) < 0.05
+    x, n_used = triangulate(scene, TRUE[:1] + 0.2, MultiViewConfig(match_m=0.1))
+    assert n_used[0] == 0  # nothing matched within 0.1 m: the estimate is kept
+
+
+def test_no_dots_or_no_vertices():
+    scene = _scene([[]] * 4)
+    x, n_used = triangulate(scene, TRUE)
+    assert np.array_equal(x, TRUE) and not n_used.any()
+    x, n_used = triangulate(scene, np.zeros((0, 3)))
+    assert x.shape == (0, 3) and len(n_used) == 0
+
+
+def test_dot_candidates_find_vertices_without_points_and_respect_clearance():
+    near = TRUE + np.array([1.0, 0.0, 0.0])  # COLMAP points 1 m away from both vertices
+    scene = _scene([TRUE] * 4, points=near)
+    cands = dot_candidates(scene, np.zeros((0, 3)))
+    assert len(cands) == 2 and (cands.n_views == 4).all() and cands.from_depth.all()
+    assert (cands.sizes() == 0).all() and cands.class_votes[:, 0].tolist() == [4, 4]  # apex dots
+    d = np.linalg.norm(cands.centers[:, None] - TRUE[None], axis=2).min(axis=1)
+    assert d.max() < 0.05
+    cands = dot_candidates(scene, TRUE[:1] + 0.3)  # a Stage-1 candidate already near vertex 0
+    assert len(cands) == 1 and np.linalg.norm(cands.centers[0] - TRUE[1]) < 0.05
+    far = _scene([TRUE] * 4, points=TRUE + 10.0)  # no COLMAP point within max_cloud_distance
+    assert len(dot_candidates(far, np.zeros((0, 3)))) == 0
+    assert len(dot_candidates(scene, np.zeros((0, 3)), MultiViewConfig(min_support=5))) == 0
+
+
+def test_dots_carry_view_class_and_unknown_depth():
+    scene = _scene([TRUE, TRUE[:1]], n_views=2)
+    dots = scene_dots(scene)
+    assert np.bincount(dots.view).tolist() == [2, 1]
+    assert (dots.cls == 0).all() and (dots.depth == 0).all()  # depth maps are all invalid here
+
+
+def test_triangulation_improves_noisy_vertices_on_synthetic_scenes(synth_row):
+    """GT vertices moved 0.3 m (per axis) come back closer on generated scenes, where at least two views see them."""
+    rng = np.random.default_rng(0)
+    before, after, used = [], [], 0
+    for seed in range(3):
+        scene = Scene.from_row(synth_row(seed, "2025", (512, 384)))
+        gt = scene.gt.vertices
+        x0 = gt + rng.normal(0.0, 0.3, gt.shape)
+        x, n_used = triangulate(scene, x0)
+        ok = n_used > 0
+        used += int(ok.sum())
+        before += list(np.linalg.norm(x0 - gt, axis=1)[ok])
+        after += list(np.linalg.norm(x - gt, axis=1)[ok])
+    assert used >= 20
+    assert np.median(after) < 0.6 * np.median(before)  # measured 0.45 -> 0.19 m, (np.median(before), np.median(after))
+
+
+def test_pipeline_and_training_data_triangulate_the_same_vertices(tmp_path):
+    """``PipelineConfig.multiview`` triangulates the refined candidates; ``dataset_gen`` pairs up exactly those."""
+    from dataclasses import replace
+
+    from rowfactory import tiny_row
+    from s23dr.pointnet.config import get_preset
+    from s23dr.pointnet.dataset_gen import GenConfig, training_vertices
+    from s23dr.pointnet.models import build_model
+    from s23dr.pointnet.patches import SceneContext
+    from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
+    from s23dr.pointnet.weights import save_model
+
+    scene = Scene.from_row(tiny_row("2025", n_views=4, size=(160, 120), n_points=1500))
+    save_model(build_model("vertex", get_preset("tiny").vertex), tmp_path / "v")
+    plain = PipelineConfig(vertex_weights=str(tmp_path / "v"), use_edge_classifier=False, device="cpu")
+    mv = MultiViewConfig()
+    s0 = PointNetPipeline(plain).score(scene)
+    s1 = PointNetPipeline(replace(plain, multiview=mv)).score(scene)
+    np.testing.assert_allclose(s1.xyz, triangulate(scene, s0.xyz, mv)[0])
+    np.testing.assert_allclose(s1.prob, s0.prob)
+    assert not np.allclose(s1.xyz, s0.xyz)  # the tiny scene's dots move some vertices
+
+    cfg = GenConfig(n_points=64, vertex_weights=str(tmp_path / "v"), vertex_threshold=0.0, multiview=mv)
+    from s23dr.pointnet.candidates import find_candidates
+
+    verts = training_vertices(SceneContext(scene), find_candidates(scene, cfg.candidates), cfg,
+                              np.random.default_rng(0))
+    pipe = PointNetPipeline(replace(plain, multiview=mv))
+    np.testing.assert_allclose(verts, pipe.assemble(pipe.score(scene), 0.0, 0.0).vertices, atol=1e-9)
+
+    s2 = PointNetPipeline(replace(plain, multiview=replace(mv, candidates=True))).score(scene)
+    assert len(s2.cands) >= len(s0.cands) and s2.cands.from_depth[len(s0.cands):].all()
