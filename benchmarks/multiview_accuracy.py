@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from itertools import chain, islice
 from pathlib import Path
 
 import numpy as np
@@ -45,25 +46,21 @@ def main() -> None:
     err = {"before": [], "after": []}
     used: list[bool] = []
     scores = {"before": [], "after": []}
-    for src in args.data:
-        for k, row in enumerate(iter_rows(src)):
-            if k >= args.scenes:
-                break
-            scene = Scene.from_row(row)
-            gt = scene.gt
-            scored = pipe.score(scene)
-            keep = scored.prob >= args.vertex_threshold
-            xyz, n_used = triangulate(scene, scored.xyz, mv, scene_dots(scene, mv))
-            for name, pts in (("before", scored.xyz), ("after", xyz)):
-                if keep.any():
-                    d = cKDTree(gt.vertices).query(pts[keep])[0]
-                    err[name].append(d)
-                fresh = ScoredScene(scored.ctx, scored.cands, pts, scored.prob, scored.times)
-                wf = pipe.assemble(fresh, args.vertex_threshold, args.edge_threshold)
-                scores[name].append(hss(wf.vertices, wf.edges, gt.vertices, gt.edges))
+    for row in chain.from_iterable(islice(iter_rows(src), args.scenes) for src in args.data):
+        scene = Scene.from_row(row)
+        gt = scene.gt
+        scored = pipe.score(scene)
+        keep = scored.prob >= args.vertex_threshold
+        xyz, n_used = triangulate(scene, scored.xyz, mv, scene_dots(scene, mv, depth=False))
+        for name, pts in (("before", scored.xyz), ("after", xyz)):
             if keep.any():
-                true = cKDTree(gt.vertices).query(scored.xyz[keep])[0] < 1.0
-                used += list(n_used[keep][true] > 0)
+                err[name].append(cKDTree(gt.vertices).query(pts[keep])[0])
+            fresh = ScoredScene(scored.ctx, scored.cands, pts, scored.prob, scored.times)
+            wf = pipe.assemble(fresh, args.vertex_threshold, args.edge_threshold)
+            scores[name].append(hss(wf.vertices, wf.edges, gt.vertices, gt.edges))
+        if keep.any():
+            true = cKDTree(gt.vertices).query(scored.xyz[keep])[0] < 1.0
+            used += list(n_used[keep][true] > 0)
     d0, d1 = np.concatenate(err["before"]), np.concatenate(err["after"])
     true = d0 < 1.0
     print(f"{len(scores['before'])} scenes, {int(true.sum())} kept vertices within 1 m of a GT vertex, "

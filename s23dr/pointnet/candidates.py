@@ -146,6 +146,40 @@ def colour_mask(seg: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
     return cv2.inRange(np.ascontiguousarray(seg), c, c)
 
 
+def colour_blobs(seg: np.ndarray, rgb: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """8-connected blobs of colour ``rgb`` in ``seg`` (H, W, 3).
+
+    Returns the label image (H, W) int32 (0 = no blob), ``cv2`` stats (n, 5: x, y, w, h, area)
+    and centroids (n, 2) in image coordinates, row 0 being the background. Only the bounding box
+    of the colour is labelled, which is what makes it fast on mostly empty masks.
+    """
+    full = colour_mask(seg, rgb)
+    h, w = full.shape
+    lab = np.zeros((h, w), dtype=np.int32)
+    bx, by, bw, bh = cv2.boundingRect(full)
+    if bw == 0 or bh == 0:
+        return lab, np.zeros((1, 5), np.int32), np.zeros((1, 2))
+    _n, crop, stats, cents = cv2.connectedComponentsWithStats(full[by:by + bh, bx:bx + bw], connectivity=8,
+                                                              ltype=cv2.CV_32S)
+    lab[by:by + bh, bx:bx + bw] = crop
+    stats = stats.copy()
+    stats[:, 0] += bx
+    stats[:, 1] += by
+    return lab, stats, cents + [bx, by]
+
+
+def blob_depths(depth: np.ndarray, stats: np.ndarray, grow: int, percentile: float) -> np.ndarray:
+    """Per blob (stats rows), ``percentile`` of the valid (> 0) depths in its box grown by ``grow`` px; 0 if none."""
+    h, w = depth.shape
+    out = np.zeros(len(stats))
+    for k, (x0, y0, bw, bh, _area) in enumerate(stats):
+        win = depth[max(y0 - grow, 0): min(y0 + bh + grow, h), max(x0 - grow, 0): min(x0 + bw + grow, w)]
+        valid = win[win > 0]
+        if len(valid):
+            out[k] = np.percentile(valid, percentile)
+    return out
+
+
 def visible_points(view: View, xyz: np.ndarray, mode: str = "observed", depth_tolerance: float = 0.15
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the points ``view`` may claim and their integer pixels ``(k, 2)`` (x, y).
@@ -221,21 +255,12 @@ def view_clusters(view: View, xyz: np.ndarray, cfg: CandidateConfig, view_index:
     cap = int(cfg.max_dilation_iters)
     scale = depth_scale(view, xyz) if lifted is not None else 1.0
     for ci, name in enumerate(cfg.vertex_classes):
-        full = colour_mask(view.gestalt, GESTALT[name])
-        bx, by, bw, bh = cv2.boundingRect(full)  # label only the part of the image holding the class
-        if bw == 0 or bh == 0:
-            continue
-        n, crop, stats, cents = cv2.connectedComponentsWithStats(full[by:by + bh, bx:bx + bw], connectivity=8,
-                                                                 ltype=cv2.CV_32S)
+        lab, stats, cents = colour_blobs(view.gestalt, GESTALT[name])
+        n = len(stats)
         if n <= 1:
             continue
-        lab = np.zeros((h, w), dtype=np.int32)
-        lab[by:by + bh, bx:bx + bw] = crop
-        stats = stats.copy()
-        stats[:, 0] += bx
-        stats[:, 1] += by
         if lifted is not None:
-            lifted.append(_lift_blobs(view, stats[1:], cents[1:] + [bx, by], scale, cfg, view_index, ci))
+            lifted.append(_lift_blobs(view, stats[1:], cents[1:], scale, cfg, view_index, ci))
         plab = lab[px[:, 1], px[:, 0]] if len(idx) else np.zeros(0, np.int32)
         order = np.argsort(plab, kind="stable")
         bounds = np.searchsorted(plab[order], np.arange(n + 1))
@@ -256,21 +281,13 @@ def view_clusters(view: View, xyz: np.ndarray, cfg: CandidateConfig, view_index:
 def _lift_blobs(view: View, stats: np.ndarray, cents: np.ndarray, scale: float, cfg: CandidateConfig,
                 view_index: int, ci: int) -> Lifted:
     """Blob centroids lifted at a low percentile of the valid depths around each blob (roof, not sky)."""
-    g = cfg.lift_grow_px
-    h, w = view.depth.shape
-    xyz, keep = [], []
-    for k, (x0, y0, bw, bh, area) in enumerate(stats):
-        if area < cfg.min_blob_pixels:
-            continue
-        win = view.depth[max(y0 - g, 0) : min(y0 + bh + g, h), max(x0 - g, 0) : min(x0 + bw + g, w)]
-        valid = win[win > 0]
-        if len(valid):
-            keep.append(k)
-            xyz.append(np.percentile(valid, cfg.lift_percentile) * scale)
-    if not keep:
+    ok = stats[:, cv2.CC_STAT_AREA] >= cfg.min_blob_pixels
+    z = blob_depths(view.depth, stats[ok], cfg.lift_grow_px, cfg.lift_percentile) * scale
+    keep = z > 0
+    if not keep.any():
         return Lifted.concat([])
-    pts = view.colmap.unproject(cents[keep] + 0.5, np.asarray(xyz))  # pixel index -> pixel centre
-    n = len(keep)
+    pts = view.colmap.unproject(cents[ok][keep] + 0.5, z[keep])  # pixel index -> pixel centre
+    n = int(keep.sum())
     return Lifted(pts, np.full(n, view_index, np.int64), np.full(n, ci, np.int64))
 
 

@@ -40,7 +40,7 @@ from scipy.spatial import cKDTree
 
 from ..colors import GESTALT, VERTEX_CLASSES
 from ..sample import Scene, View
-from .candidates import Candidates, colour_mask, depth_scale
+from .candidates import Candidates, blob_depths, colour_blobs, depth_scale
 from .merge import merge_vertices
 
 log = logging.getLogger(__name__)
@@ -97,30 +97,14 @@ def view_dots(view: View, xyz: np.ndarray, cfg: MultiViewConfig, depth: bool = T
     it), times the map's scale fitted to the view's COLMAP points.
     """
     scale = depth_scale(view, xyz) if depth else 0.0
-    h, w = view.depth.shape
-    g = cfg.depth_grow_px
     uv, cls, dep = [], [], []
     for ci, name in enumerate(cfg.vertex_classes):
-        mask = colour_mask(view.gestalt, GESTALT[name])
-        bx, by, bw, bh = cv2.boundingRect(mask)  # label only the part of the image holding the class
-        if bw == 0 or bh == 0:
-            continue
-        _n, _lab, stats, cents = cv2.connectedComponentsWithStats(mask[by:by + bh, bx:bx + bw], connectivity=8,
-                                                                  ltype=cv2.CV_32S)
+        _lab, stats, cents = colour_blobs(view.gestalt, GESTALT[name])
         ok = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= cfg.min_blob_pixels) + 1
-        uv.append(cents[ok] + [bx + 0.5, by + 0.5])
+        uv.append(cents[ok] + 0.5)
         cls.append(np.full(len(ok), ci, np.int64))
-        d = np.zeros(len(ok))
-        if depth:
-            for k, (x0, y0, sw, sh, _area) in enumerate(stats[ok]):
-                x0, y0 = x0 + bx, y0 + by
-                win = view.depth[max(y0 - g, 0): min(y0 + sh + g, h), max(x0 - g, 0): min(x0 + sw + g, w)]
-                valid = win[win > 0]
-                if len(valid):
-                    d[k] = np.percentile(valid, cfg.depth_percentile) * scale
-        dep.append(d)
-    if not uv:
-        return np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0)
+        dep.append(blob_depths(view.depth, stats[ok], cfg.depth_grow_px, cfg.depth_percentile) * scale
+                   if depth else np.zeros(len(ok)))
     return np.concatenate(uv).reshape(-1, 2), np.concatenate(cls), np.concatenate(dep)
 
 

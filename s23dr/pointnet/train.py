@@ -696,6 +696,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--w-offset", type=float, help="weight of the vertex offset loss")
     ap.add_argument("--edge-features", choices=sorted(EDGE_FEATURES),
                     help="EdgeNet patch features (default: the config's, xyz_rgb as the paper)")
+    ap.add_argument("--n-points", type=int, help="points per patch fed to the net (default: the config's)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
     ap.add_argument("--augment", nargs="+", choices=[*AUGMENTATIONS, "all", "none"])
     ap.add_argument("--num-workers", type=int)
@@ -722,6 +723,8 @@ def main(argv: list[str] | None = None) -> None:
         if args.kind != "edge":
             ap.error("--edge-features is for the edge net")
         model_overrides = {"features": args.edge_features, "in_channels": EDGE_FEATURES[args.edge_features]}
+    if args.n_points:
+        model_overrides["n_points"] = args.n_points
     train(args.kind, args.data, args.out, args.config, val=args.val, epochs=args.epochs, resume=args.resume,
           augment=parse_augment(args.augment), overrides=overrides, model_overrides=model_overrides,
           device=args.device)
