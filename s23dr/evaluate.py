@@ -18,7 +18,8 @@ a predicted edge is correct when a GT edge has both endpoints within 0.5 m, one-
 Hungarian matching); summaries hold their per-scene means and pooled (micro) values.
 
 ``--ablation`` prints the paper's Table I (§IV) on our data: rows ``ABLATION`` (baseline,
-baseline-tuned, pointnet-noclass, pointnet-vertexclass, pointnet), columns mean HSS, F1,
+baseline-tuned, pointnet-noclass, pointnet-vertexclass, pointnet, then the shipped entry's
+additions one at a time: pointnet-tta, pointnet-mv, pointnet-tuned), columns mean HSS, F1,
 IoU, edge precision, edge recall, seconds per scene, then the HSS ratios full pipeline /
 tuned baseline and full pipeline / baseline beside the paper's. A method that is not
 registered, or that fails on the first scenes (and then every scene) with one and the same

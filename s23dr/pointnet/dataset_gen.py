@@ -322,7 +322,10 @@ def generate(data: str, out: str | os.PathLike, kinds: tuple[str, ...], cfg: Gen
                 bar.update()
             done = True
         finally:  # let finished workers exit: a SIGTERM makes pycolmap's signal handler print a stack trace
-            pool.close() if done else pool.terminate()
+            if done:
+                pool.close()
+            else:
+                pool.terminate()
             pool.join()
     bar.close()
     summary = summarize(results)

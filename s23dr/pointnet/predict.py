@@ -1,6 +1,7 @@
 """The paper's inference pipeline (§III-B) as a ``predict(scene) -> Wireframe`` method.
 
     candidates (Stage 1) -> vertex patches -> VertexNet -> keep p >= 0.59, apply offsets
+    (-> triangulate from the Gestalt dots, ``multiview``: not in the paper)
     -> merge refined vertices closer than ``merge_distance`` -> pair proposals (pairs.py)
     -> edge patches -> EdgeNet -> keep p >= 0.65 -> Wireframe (edge classes: Gestalt votes)
 
@@ -16,8 +17,8 @@ Not in the paper: ``pointnet-tta`` is ``pointnet`` with VertexNet's outputs aver
 ``TTA_ROTATIONS`` turns about the up axis; ``pointnet-mv`` adds the multi-view refinement
 (``multiview.py``: the refined vertices triangulated from the Gestalt vertex dots);
 ``pointnet-tuned`` is ``pointnet-mv`` at the thresholds in ``weights/pointnet_tuned.json``
-(written by ``python -m s23dr.evaluate --sweep --sweep-method pointnet-mv --save-thresholds``,
-from a split other than the one it is then measured on). The paper's rows keep its 0.59 / 0.65,
+(written by ``python -m s23dr.evaluate --sweep --sweep-method pointnet-mv --hold joint
+--save-thresholds``, from a split other than the one it is then measured on). The paper's rows keep its 0.59 / 0.65,
 no rotations and no triangulation.
 
 Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
@@ -291,7 +292,8 @@ def load_thresholds(path: str | Path = TUNED_PATH) -> dict[str, float]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path} is missing: make it with `python -m s23dr.evaluate --data DIR --sweep "
-                                f"--sweep-method pointnet-mv --save-thresholds {path}` on a split you will not report")
+                                f"--sweep-method pointnet-mv --hold joint --save-thresholds {path}` "
+                                f"on a split you will not report")
     data = json.loads(path.read_text())
     return {k: float(data[k]) for k in ("vertex_threshold", "edge_threshold")}
 
