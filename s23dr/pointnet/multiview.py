@@ -117,40 +117,28 @@ def scene_dots(scene: Scene, cfg: MultiViewConfig = MultiViewConfig(), depth: bo
 
 
 def _matches(scene: Scene, xyz: np.ndarray, dots: Dots, cfg: MultiViewConfig
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest dot per (vertex, view) within ``match_m``: vertex (M,), view (M,), dot uv (M, 2),
-    ray centre (M, 3), unit ray direction (M, 3), ray sigma (M,) in metres."""
-    out = [[] for _ in range(6)]
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest dot per (vertex, view) within ``match_m`` at the vertex's depth: vertex index (M,),
+    dot index (M,) and the ray's sigma in metres at the vertex (M,)."""
+    vid, dot, sigma = [], [], []
     for vi, view in enumerate(scene.views):
-        sel = dots.view == vi
-        if not sel.any():
+        sel = np.flatnonzero(dots.view == vi)
+        if not len(sel):
             continue
         cam = view.colmap
         uv, z = cam.project(xyz)
-        f = float(np.sqrt(cam.K[0, 0] * cam.K[1, 1]))
-        ok = np.isfinite(uv).all(axis=1) & (z > 1e-3)
-        if not ok.any():
-            continue
-        k = np.flatnonzero(ok)
-        duv = dots.uv[sel]
-        dist, j = cKDTree(duv).query(uv[k], distance_upper_bound=np.inf)
-        hit = dist <= cfg.match_m * f / z[k]
-        k, j = k[hit], j[hit]
+        k = np.flatnonzero(np.isfinite(uv).all(axis=1) & (z > 1e-3))
         if not len(k):
             continue
-        pix = np.column_stack([duv[j], np.ones(len(j))])
-        d = (pix @ np.linalg.inv(cam.K).T) @ cam.R  # camera ray -> world direction
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        out[0].append(k)
-        out[1].append(np.full(len(k), vi, np.int64))
-        out[2].append(duv[j])
-        out[3].append(np.broadcast_to(cam.center, (len(k), 3)))
-        out[4].append(d)
-        out[5].append(cfg.pixel_sigma * _px(cam) * z[k] / f)
-    if not out[0]:
-        z = np.zeros(0, np.int64)
-        return z, z, np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-    return tuple(np.concatenate(o) for o in out)  # type: ignore[return-value]
+        f = float(np.sqrt(cam.K[0, 0] * cam.K[1, 1]))
+        dist, j = cKDTree(dots.uv[sel]).query(uv[k])
+        hit = dist <= cfg.match_m * f / z[k]
+        vid.append(k[hit])
+        dot.append(sel[j[hit]])
+        sigma.append(cfg.pixel_sigma * _px(cam) * z[k[hit]] / f)
+    if not vid:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    return np.concatenate(vid), np.concatenate(dot), np.concatenate(sigma)
 
 
 def _px(cam) -> float:
@@ -177,9 +165,11 @@ def triangulate(scene: Scene, xyz: np.ndarray, cfg: MultiViewConfig = MultiViewC
     if len(x0) == 0:
         return x0.copy(), n_used
     dots = scene_dots(scene, cfg, depth=False) if dots is None else dots
-    vid, view, duv, c, d, sigma = _matches(scene, x0, dots, cfg)
+    vid, dot, sigma = _matches(scene, x0, dots, cfg)
     if len(vid) == 0:
         return x0.copy(), n_used
+    c, d = _rays(scene, dots)
+    c, d, duv, view = c[dot], d[dot], dots.uv[dot], dots.view[dot]
     w, w0 = 1.0 / sigma**2, 1.0 / cfg.prior_sigma**2
     gate = cfg.gate_px * np.array([_px(v.colmap) for v in scene.views])[view]
     keep = np.ones(len(vid), bool)
@@ -196,6 +186,7 @@ def triangulate(scene: Scene, xyz: np.ndarray, cfg: MultiViewConfig = MultiViewC
     n_used = np.bincount(vid[keep], minlength=len(x0))
     ok = (n_used >= cfg.min_views) & (np.linalg.norm(x - x0, axis=1) <= cfg.max_shift)
     n_used[~ok] = 0
+    log.debug("%s: %d of %d vertices triangulated", scene.order_id, int(ok.sum()), len(x0))
     return np.where(ok[:, None], x, x0), n_used
 
 
@@ -309,7 +300,7 @@ def dot_candidates(scene: Scene, existing: np.ndarray, cfg: MultiViewConfig = Mu
     best = np.zeros(len(centers), np.int64)
     for h in np.argsort(support, kind="stable"):  # the most supported hypothesis of a group names its class
         klass[group[h]], best[group[h]] = hcls[h], support[h]
-    loose = replace(cfg, prior_sigma=10.0 * cfg.prior_sigma)
+    loose = replace(cfg, prior_sigma=10.0 * cfg.prior_sigma)  # a weak prior: the dots place the candidate
     centers, n_used = triangulate(scene, centers, loose, dots)
     keep = n_used >= cfg.min_views
     if len(existing):
