@@ -19,7 +19,8 @@ Hungarian matching); summaries hold their per-scene means and pooled (micro) val
 
 ``--ablation`` prints the paper's Table I (§IV) on our data: rows ``ABLATION`` (baseline,
 baseline-tuned, pointnet-noclass, pointnet-vertexclass, pointnet, then the shipped entry's
-additions one at a time: pointnet-tta, pointnet-mv, pointnet-tuned), columns mean HSS, F1,
+additions one at a time: pointnet-tta, pointnet-mv, pointnet-tuned (thresholds tuned elsewhere
+and the sparse-scene fallback)), columns mean HSS, F1,
 IoU, edge precision, edge recall, seconds per scene, then the HSS ratios full pipeline /
 tuned baseline and full pipeline / baseline beside the paper's. A method that is not
 registered, or that fails on the first scenes (and then every scene) with one and the same
@@ -389,7 +390,7 @@ ABLATION: tuple[tuple[str, str], ...] = (
     # not in the paper: the shipped entry's additions, one at a time
     ("+ test-time rotations", "pointnet-tta"),
     ("+ multi-view triangulation", "pointnet-mv"),
-    ("+ thresholds tuned elsewhere", "pointnet-tuned"),
+    ("+ tuned thresholds, sparse fallback", "pointnet-tuned"),
 )
 #: the paper's Table I (its validation split; compare within a table only)
 PAPER_TABLE_I: dict[str, dict[str, float]] = {

@@ -135,7 +135,7 @@ def test_ablation_table_on_two_scenes(registry):
     table = {e["method"]: e for e in report["table"]}
     assert [e["method"] for e in report["table"]] == [m for _, m in evaluate.ABLATION]
     assert [e["label"] for e in report["table"]][-4:] == ["+ edge classification", "+ test-time rotations",
-                                                          "+ multi-view triangulation", "+ thresholds tuned elsewhere"]
+                                                          "+ multi-view triangulation", "+ tuned thresholds, sparse fallback"]
     assert all(e["status"] == "ok" and e["n"] == 2 for e in table.values())
     full, tuned, base, noclass = (table[m] for m in ("pointnet", "baseline-tuned", "baseline", "pointnet-noclass"))
     assert full["hss"] == pytest.approx(1.0) and full["edge_precision"] == 1.0 and full["edge_recall"] == 1.0

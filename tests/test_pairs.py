@@ -3,6 +3,7 @@ sampling, proposal recall, training-shard generation and the inference pipeline 
 from __future__ import annotations
 
 import functools
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -202,6 +203,34 @@ def test_pipeline_end_to_end(tmp_path):
         b = PointNetPipeline(replace(cfg, vertex_threshold=v, edge_threshold=e)).predict(scene)
         np.testing.assert_allclose(a.vertices, b.vertices)
         np.testing.assert_array_equal(a.edges, b.edges)
+
+
+def test_sparse_scene_fallback(tmp_path):
+    """Fewer than ``fallback_min_edges`` kept edges: the fallback method's wireframe, once per scored scene."""
+    from s23dr.methods import get_method
+    from s23dr.pointnet.config import get_preset
+    from s23dr.pointnet.models import build_model
+    from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
+    from s23dr.pointnet.weights import save_model
+
+    scene = tiny_scene()
+    preset = get_preset("tiny")
+    save_model(build_model("vertex", preset.vertex), tmp_path / "v")
+    save_model(build_model("edge", preset.edge), tmp_path / "e")
+    cfg = PipelineConfig(vertex_weights=str(tmp_path / "v"), edge_weights=str(tmp_path / "e"), device="cpu",
+                         fallback="baseline")
+    pipe = PointNetPipeline(cfg)
+    scored = pipe.score(scene)
+    own = pipe.assemble(scored, 0.0, 0.0)  # every candidate and proposal kept: the pipeline's own edges
+    assert len(own.edges) >= cfg.fallback_min_edges and "fallback" not in pipe.last_metrics
+    none = pipe.assemble(scored, 1.1, 0.0)  # no vertex survives: the baseline's wireframe instead
+    expected = get_method("baseline").predict(scene)
+    assert pipe.last_metrics["fallback"] == 1.0 and len(expected.edges) > 0
+    np.testing.assert_allclose(none.vertices, expected.vertices)
+    np.testing.assert_array_equal(none.edges, expected.edges)
+    assert pipe.assemble(scored, 1.1, 0.0) is none  # computed once per scored scene
+    off = PointNetPipeline(replace(cfg, fallback=None)).assemble(scored, 1.1, 0.0)
+    assert len(off.edges) <= 1  # without the fallback: the empty wireframe
 
 
 def test_missing_weights_message(tmp_path):

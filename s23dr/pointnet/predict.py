@@ -18,8 +18,11 @@ Not in the paper: ``pointnet-tta`` is ``pointnet`` with VertexNet's outputs aver
 (``multiview.py``: the refined vertices triangulated from the Gestalt vertex dots);
 ``pointnet-tuned`` is ``pointnet-mv`` at the thresholds in ``weights/pointnet_tuned.json``
 (written by ``python -m s23dr.evaluate --sweep --sweep-method pointnet-mv --hold joint
---save-thresholds``, from a split other than the one it is then measured on). The paper's rows keep its 0.59 / 0.65,
-no rotations and no triangulation.
+--save-thresholds``, from a split other than the one it is then measured on), with the
+sparse-scene fallback: where fewer than two edges survive (a COLMAP cloud too sparse for
+Stage 1) it returns ``baseline-tuned``'s wireframe, which lifts the Gestalt vertices with the
+depth maps instead. The paper's rows keep its 0.59 / 0.65, no rotations, no triangulation and
+no fallback.
 
 Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
 ``weights/edge_net`` by default) on first use; the patch sizes follow the loaded models'
@@ -78,6 +81,10 @@ class PipelineConfig:
     drop_isolated: bool = False  # drop vertices without an edge (not in the paper)
     suppress_collinear: bool = True  # drop an edge i-j when kept edges i-k, k-j run along it (not in the paper)
     collinear_dist: float = 0.4  # m: how close k must be to the segment i-j
+    #: sparse-scene fallback (not in the paper): a scene where fewer than ``fallback_min_edges``
+    #: edges survive (a cloud too sparse for Stage 1) gets this method's wireframe; None = off
+    fallback: str | None = None
+    fallback_min_edges: int = 2
     batch_size: int = 256
     device: str | None = None  # None: cuda when available
     seed: int = 0
@@ -95,6 +102,7 @@ class PointNetPipeline:
         self.name = name
         self._vertex_net = None
         self._edge_net = None
+        self._fallback = None
         self.last_metrics: dict[str, float] = {}
 
     # ------------------------------------------------------------------ models
@@ -253,9 +261,22 @@ class PointNetPipeline:
             **scored.times, **times, "n_candidates": float(len(scored.cands)), "n_vertices": float(len(vertices)),
             "n_proposals": float(len(props)), "n_all_pairs": float(props.n_all), "n_edges": float(len(edges)),
         }
+        if cfg.fallback is not None and len(edges) < cfg.fallback_min_edges:
+            self.last_metrics["fallback"] = 1.0
+            return self.fallback_wireframe(scored)
         if len(vertices) < 2:
             return Wireframe.empty()
         return Wireframe(vertices, edges, classes)
+
+    def fallback_wireframe(self, scored: "ScoredScene") -> Wireframe:
+        """The ``fallback`` method's wireframe of the scored scene (computed once per scene)."""
+        if scored.fallback is None:
+            if self._fallback is None:
+                from ..methods import get_method
+
+                self._fallback = get_method(self.cfg.fallback)
+            scored.fallback = self._fallback.predict(scored.ctx.scene)
+        return scored.fallback
 
     def predict(self, scene: Scene) -> Wireframe:
         """The roof wireframe of one scene."""
@@ -272,6 +293,7 @@ class ScoredScene:
     prob: np.ndarray  # (K,) is-vertex probabilities (1 without the vertex classifier)
     times: dict[str, float]
     by_vertex_set: dict[bytes, tuple] = field(default_factory=dict)
+    fallback: Wireframe | None = None  # the fallback method's wireframe, once asked for
 
 
 def pipeline(name: str, **overrides) -> PointNetPipeline:
@@ -317,9 +339,15 @@ def _mv() -> PointNetPipeline:
     return pipeline("pointnet-mv", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW)
 
 
+#: the fallback of ``pointnet-tuned`` for scenes with fewer than two kept edges: on the 120 tune
+#: scenes it replaces 3 and adds 0.001 HSS (docs/RESULTS.md)
+SPARSE_FALLBACK = "baseline-tuned"
+
+
 @register("pointnet-tuned")
 def _tuned() -> PointNetPipeline:
-    return pipeline("pointnet-tuned", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW, **load_thresholds())
+    return pipeline("pointnet-tuned", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW, **load_thresholds(),
+                    fallback=SPARSE_FALLBACK)
 
 
 @register("pointnet-noclass")
