@@ -340,8 +340,8 @@ def _mv() -> PointNetPipeline:
 
 
 #: the fallback of ``pointnet-tuned`` for scenes with fewer than two kept edges: on the 120 tune
-#: scenes (with the EdgeNet shipped before, edge5_mv) it replaced 3 and added 0.001 HSS; on the
-#: val splits it replaces 5 + 1 of 200 scenes that scored 0-0.016 alone (docs/RESULTS.md)
+#: scenes it replaces 3 and adds 0.001 HSS; on the val splits it replaces 5 + 1 of 200 scenes
+#: that scored 0-0.016 alone (docs/RESULTS.md)
 SPARSE_FALLBACK = "baseline-tuned"
 
 
