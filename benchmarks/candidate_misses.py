@@ -1,0 +1,101 @@
+"""Why Stage 1 misses GT vertices: the COLMAP cloud, the Gestalt dots and the depth maps around them.
+
+    python benchmarks/candidate_misses.py --data data/tune25 --data data/tune26 --scenes 15
+
+A GT vertex is *missed* when no Stage-1 candidate (``RECOMMENDED``: the paper's clusters
+plus the depth fallback) lies within ``--radius`` of it. For the missed ones the script
+prints how many COLMAP points lie within 0.5 m (clusters need points), in how many views a
+Gestalt vertex dot lies within ``--gate-px`` (at 1024 px width) of the vertex's projection
+(triangulation needs two), and, per vertex, how far the blob centres lifted with each view's
+scale-fitted depth map are from it (the depth fallback groups lifted blobs within 1 m).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections import Counter
+from itertools import chain, islice
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from s23dr.data import iter_rows  # noqa: E402
+from s23dr.pointnet.candidates import RECOMMENDED, Lifted, find_candidates, scene_clusters  # noqa: E402
+from s23dr.pointnet.multiview import MultiViewConfig, scene_dots  # noqa: E402
+from s23dr.sample import Scene  # noqa: E402
+
+
+def dot_views(scene: Scene, xyz: np.ndarray, gate_px: float) -> np.ndarray:
+    """Per point (N,), the views with a vertex dot within ``gate_px`` (1024-px scale) of its projection."""
+    dots = scene_dots(scene, MultiViewConfig(), depth=False)
+    n = np.zeros(len(xyz), np.int64)
+    for vi, view in enumerate(scene.views):
+        sel = dots.view == vi
+        if not sel.any():
+            continue
+        uv, z = view.colmap.project(xyz)
+        ok = view.colmap.in_image(uv, z) & np.isfinite(uv).all(axis=1)
+        if ok.any():
+            n[ok] += cKDTree(dots.uv[sel]).query(uv[ok])[0] <= gate_px * view.colmap.width / 1024.0
+    return n
+
+
+def lifted_errors(lifted: Lifted, xyz: np.ndarray) -> np.ndarray:
+    """Per point (N, 2): distance to the nearest and to the second-nearest view's nearest lifted blob."""
+    out = np.full((len(xyz), 2), np.inf)
+    for vi in np.unique(lifted.view):
+        d = cKDTree(lifted.xyz[lifted.view == vi]).query(xyz)[0]
+        both = np.sort(np.column_stack([out, d]), axis=1)
+        out = both[:, :2]
+    return out
+
+
+def main() -> None:
+    """Command line entry point."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", action="append", required=True, help="a source with GT (repeatable)")
+    ap.add_argument("--scenes", type=int, default=15, help="first N scenes of each --data")
+    ap.add_argument("--radius", type=float, default=1.0, help="m: a GT vertex with no candidate this close is missed")
+    ap.add_argument("--gate-px", type=float, default=16.0, help="px at 1024 width: a dot this close sees the vertex")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    counts: Counter[str] = Counter()
+    views_hist: Counter[int] = Counter()
+    err_missed, err_found = [], []
+    for row in chain.from_iterable(islice(iter_rows(src), args.scenes) for src in args.data):
+        scene = Scene.from_row(row)
+        gv = scene.gt.vertices
+        cands = find_candidates(scene, RECOMMENDED)
+        miss = (cKDTree(cands.centers).query(gv)[0] > args.radius) if len(cands) else np.ones(len(gv), bool)
+        near = (cKDTree(scene.points.xyz).query(gv)[0] <= 0.5) if len(scene.points) else np.zeros(len(gv), bool)
+        n_dots = dot_views(scene, gv, args.gate_px)
+        lifted: list[Lifted] = []
+        scene_clusters(scene, RECOMMENDED, lifted)
+        errs = lifted_errors(Lifted.concat(lifted), gv)
+        counts["scenes"] += 1
+        counts["gt"] += len(gv)
+        counts["missed"] += int(miss.sum())
+        counts["missed, a COLMAP point within 0.5 m"] += int((miss & near).sum())
+        counts["found, a COLMAP point within 0.5 m"] += int((~miss & near).sum())
+        views_hist.update(np.minimum(n_dots[miss], 4).tolist())
+        err_missed.append(errs[miss & (n_dots >= 2)])
+        err_found.append(errs[~miss & (n_dots >= 2)])
+    print(", ".join(f"{k} {v}" for k, v in counts.items()))
+    total = max(counts["missed"], 1)
+    print("missed GT vertices by views that see them as a dot: "
+          + ", ".join(f"{'4+' if k == 4 else k}: {v} ({v / total:.0%})" for k, v in sorted(views_hist.items())))
+    for name, e in (("missed", np.concatenate(err_missed)), ("found", np.concatenate(err_found))):
+        if not len(e):
+            continue
+        q = lambda a: " / ".join(f"{x:.2f}" for x in np.percentile(a[np.isfinite(a)], [25, 50, 75]))  # noqa: E731
+        print(f"{name} vertices seen as a dot in 2+ views ({len(e)}): lifted-blob error, nearest view "
+              f"p25/median/p75 {q(e[:, 0])} m, second view {q(e[:, 1])} m; "
+              f"both within 1 m {np.mean((e < 1.0).all(axis=1)):.0%}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,117 @@
+"""Upper bounds of the 3D pipeline's HSS: what perfect Stage-2/3 decisions would score on the same scenes.
+
+    python benchmarks/oracle_bounds.py --data data/val25 --scenes 100
+
+Per scene the shipped entry (``pointnet-tuned`` without its sparse-scene fallback) is run
+once, and its intermediate results are re-assembled with GT-labelled decisions:
+
+- *oracle edges among proposals*: the entry's vertices, and every proposed pair whose two
+  ends lie within ``--radius`` of the two ends of one GT edge (a perfect EdgeNet);
+- *oracle edges, all pairs*: the same over all pairs of the entry's vertices (perfect
+  proposals too);
+- *Stage-1 bound*: of all refined candidates, the nearest one to each GT vertex within
+  ``--radius`` (a perfect vertex classifier), joined exactly by the GT edges (a perfect
+  Stage 3): the best any Stage 2/3 can do with these candidates.
+
+``baseline`` (the official default) runs on the same rows, so every line also prints its
+ratio to it (issue 4's target: 1.8x).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from dataclasses import replace
+from itertools import islice
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from s23dr.data import iter_rows  # noqa: E402
+from s23dr.methods import get_method  # noqa: E402
+from s23dr.metric import hss  # noqa: E402
+from s23dr.sample import Scene, Wireframe  # noqa: E402
+
+
+def gt_matches(xyz: np.ndarray, gt: Wireframe, radius: float) -> np.ndarray:
+    """Per point, the index of the GT vertex within ``radius`` (nearest), else -1."""
+    if not len(xyz):
+        return np.zeros(0, np.int64)
+    d, j = cKDTree(gt.vertices).query(xyz)
+    return np.where(d <= radius, j, -1)
+
+
+def gt_edge_mask(pairs: np.ndarray, match: np.ndarray, gt: Wireframe) -> np.ndarray:
+    """Which ``pairs`` (P, 2) join the two ends of one GT edge."""
+    if not len(pairs):
+        return np.zeros(0, bool)
+    n = len(gt.vertices)
+    key = lambda a, b: np.minimum(a, b) * n + np.maximum(a, b)  # noqa: E731
+    ends = match[pairs]
+    ok = (ends >= 0).all(axis=1) & (ends[:, 0] != ends[:, 1])
+    return ok & np.isin(key(ends[:, 0], ends[:, 1]), key(gt.edges[:, 0], gt.edges[:, 1]))
+
+
+def stage1_bound(xyz: np.ndarray, gt: Wireframe, radius: float) -> Wireframe:
+    """The nearest candidate to each GT vertex (within ``radius``), joined by the GT edges among them."""
+    match = gt_matches(xyz, gt, radius)
+    if not (match >= 0).any():
+        return Wireframe.empty()
+    d = np.linalg.norm(xyz - gt.vertices[np.maximum(match, 0)], axis=1)
+    order = np.lexsort((d, match))  # by GT vertex, nearest first
+    first = order[np.r_[True, match[order][1:] != match[order][:-1]]]
+    first = first[match[first] >= 0]
+    slot = np.full(len(gt.vertices), -1)
+    slot[match[first]] = np.arange(len(first))
+    edges = slot[gt.edges]
+    return Wireframe(xyz[first], edges[(edges >= 0).all(axis=1)])
+
+
+def main() -> None:
+    """Command line entry point."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="a source with GT")
+    ap.add_argument("--scenes", type=int, default=100, help="first N scenes")
+    ap.add_argument("--radius", type=float, default=0.5, help="m: a vertex this close to a GT vertex is it")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    entry = get_method("pointnet-tuned")
+    entry.cfg = replace(entry.cfg, fallback=None)
+    baseline = get_method("baseline")
+    names = ("baseline", "entry (no fallback)", "oracle edges among proposals", "oracle edges, all pairs",
+             "Stage-1 bound")
+    scores: dict[str, list] = {k: [] for k in names}
+
+    def add(name: str, wf: Wireframe, gt: Wireframe) -> None:
+        if wf.is_empty or len(wf.vertices) < 2:
+            wf = Wireframe.empty()
+        scores[name].append(hss(wf.vertices, wf.edges, gt.vertices, gt.edges))
+
+    for row in tqdm(islice(iter_rows(args.data), args.scenes), total=args.scenes, desc="scenes", unit="scene"):
+        scene = Scene.from_row(row)
+        gt = scene.gt
+        add("baseline", baseline.predict(scene), gt)
+        scored = entry.score(scene)
+        cfg = entry.cfg
+        add("entry (no fallback)", entry.assemble(scored, cfg.vertex_threshold, cfg.edge_threshold), gt)
+        vertices, props, _eprob, _t = scored.by_vertex_set[entry.kept(scored.prob, cfg.vertex_threshold).tobytes()]
+        match = gt_matches(vertices, gt, args.radius)
+        add("oracle edges among proposals", Wireframe(vertices, props.pairs[gt_edge_mask(props.pairs, match, gt)]), gt)
+        n = len(vertices)
+        every = np.column_stack(np.triu_indices(n, 1)) if n > 1 else np.zeros((0, 2), np.int64)
+        add("oracle edges, all pairs", Wireframe(vertices, every[gt_edge_mask(every, match, gt)]), gt)
+        add("Stage-1 bound", stage1_bound(scored.xyz, gt, args.radius), gt)
+    base = np.mean([r.hss for r in scores["baseline"]])
+    print(f"{args.data}: {len(scores['baseline'])} scenes, match radius {args.radius} m")
+    for name in names:
+        r = np.asarray(scores[name])
+        print(f"  {name:<30} HSS {r[:, 0].mean():.4f}  F1 {r[:, 1].mean():.4f}  IoU {r[:, 2].mean():.4f}  "
+              f"x baseline {r[:, 0].mean() / base:.2f}")
+
+
+if __name__ == "__main__":
+    main()
