@@ -54,6 +54,12 @@ def lifted_errors(lifted: Lifted, xyz: np.ndarray) -> np.ndarray:
     return out
 
 
+def quartiles(a: np.ndarray) -> str:
+    """``p25 / median / p75`` of the finite values of ``a`` (``n/a`` if none)."""
+    a = a[np.isfinite(a)]
+    return " / ".join(f"{x:.2f}" for x in np.percentile(a, [25, 50, 75])) if len(a) else "n/a"
+
+
 def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -91,9 +97,8 @@ def main() -> None:
     for name, e in (("missed", np.concatenate(err_missed)), ("found", np.concatenate(err_found))):
         if not len(e):
             continue
-        q = lambda a: " / ".join(f"{x:.2f}" for x in np.percentile(a[np.isfinite(a)], [25, 50, 75]))  # noqa: E731
         print(f"{name} vertices seen as a dot in 2+ views ({len(e)}): lifted-blob error, nearest view "
-              f"p25/median/p75 {q(e[:, 0])} m, second view {q(e[:, 1])} m; "
+              f"p25/median/p75 {quartiles(e[:, 0])} m, second view {quartiles(e[:, 1])} m; "
               f"both within 1 m {np.mean((e < 1.0).all(axis=1)):.0%}")
 
 
