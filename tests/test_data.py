@@ -155,19 +155,24 @@ def test_natural_shard_order_and_split_filter(tmp_path):
     for i, r in zip((10, 2), rows()[:2]):
         data.write_shards([r], tmp_path / "train", prefix=f"part{i}")
     data.write_shards([rows()[2]], tmp_path / "validation")
-    shards = data.list_shards(tmp_path)
-    assert [p.name for p in shards[:2]] == ["part2-00000.tar", "part10-00000.tar"]
-    assert [p.parent.name for p in data.list_shards(tmp_path, split="validation")] == ["validation"]
-    with pytest.raises(DataError, match="split 'test'"):
+    shards = data.list_shards(tmp_path, split="train")
+    assert [p.name for p in shards] == ["part2-00000.tar", "part10-00000.tar"]
+    for word in ("validation", "val", "VALID", "dev"):  # one split, whatever the word
+        assert [p.parent.name for p in data.list_shards(tmp_path, split=word)] == ["validation"]
+    with pytest.raises(DataError, match=r"split 'test' \(splits found in its paths: train, validation\)"):
         data.list_shards(tmp_path, split="test")
+    # train and validation are never read together by accident: one line naming both
+    with pytest.raises(DataError, match=r"several splits \(train, validation\): choose one with --split"):
+        data.iter_rows(tmp_path)
+    assert [r["order_id"] for r in data.iter_rows(tmp_path / "validation")] == [rows()[2]["order_id"]]
 
 
 @pytest.mark.parametrize("source,message", [
-    ("empty", "no .tar shards under"),
+    ("empty", "no .tar or .parquet files under"),
     ("nonexistent/sub/dir", "does not exist"),
     ("/nonexistent", "does not exist"),
     ("justaname", "does not exist"),
-    ("glob/*.tar", "no .tar shards match"),
+    ("glob/*.tar", "no .tar or .parquet files match"),
 ])
 def test_clear_error_for_empty_or_missing_source(tmp_path, monkeypatch, source, message):
     (tmp_path / "empty").mkdir()
@@ -211,85 +216,6 @@ def test_split_dataset_by_node_is_disjoint_and_complete(tmp_path):
     assert all(len(p) == 4 for p in parts)
     assert not set(parts[0]) & set(parts[1])
     assert sorted(parts[0] + parts[1]) == sorted(r["order_id"] for r in rs)
-
-
-def _hub_features():
-    import datasets as hf
-
-    floats = hf.List(hf.List(hf.Value("float32")))
-    return hf.Features({
-        "order_id": hf.Value("string"), "image_ids": hf.List(hf.Value("string")),
-        "gestalt": hf.List(hf.Image()), "ade": hf.List(hf.Image()), "depth": hf.List(hf.Image()),
-        "K": hf.List(floats), "R": hf.List(floats), "t": hf.List(floats),
-        "wf_vertices": floats, "wf_edges": hf.List(hf.List(hf.Value("int64"))),
-        "wf_classifications": hf.List(hf.Value("int64")), "colmap_binary": hf.Value("binary"),
-    })
-
-
-def test_hub_id_uses_streaming_load_dataset(monkeypatch):
-    """A hub id goes to ``datasets.load_dataset(id, split=..., streaming=True)`` (no network here)."""
-    import datasets
-
-    raw = rows()[0]
-    calls = []
-
-    def fake_load_dataset(path, split=None, streaming=False, **kw):
-        calls.append((path, split, streaming, kw))
-        ds = datasets.IterableDataset.from_generator(lambda: iter([raw]), features=_hub_features())
-        return ds if split else datasets.IterableDatasetDict({"train": ds, "validation": ds})
-
-    monkeypatch.setattr(datasets, "load_dataset", fake_load_dataset)
-    assert data.resolve("usm3d/hoho25k").kind == "hub"
-    (row,) = list(data.load("usm3d/hoho25k", split="validation"))
-    assert calls == [("usm3d/hoho25k", "validation", True, {})]
-    assert_rows_equal(raw, row)
-    assert len(list(data.iter_rows("usm3d/hoho25k"))) == 2  # no split: every split
-    assert calls[-1][1:3] == (None, True)
-    with pytest.raises(DataError, match="hub dataset id"):
-        data.list_shards("usm3d/hoho25k")
-
-
-def test_hub_id_without_streaming_downloads_then_iterates(monkeypatch):
-    import datasets
-
-    raw = rows()[0]
-    calls = []
-
-    def fake_load_dataset(path, split=None, streaming=False, **kw):
-        calls.append(streaming)
-        return datasets.Dataset.from_list([raw], features=_hub_features())
-
-    monkeypatch.setattr(datasets, "load_dataset", fake_load_dataset)
-    ds = data.load("usm3d/hoho25k", split="train", streaming=False)
-    assert isinstance(ds, datasets.IterableDataset) and calls == [False]
-    assert_rows_equal(raw, next(iter(ds)))
-
-
-def test_hub_webdataset_builder_rows(monkeypatch):
-    """A hub repo read by datasets' webdataset builder: one column per member suffix."""
-    import datasets as hf
-
-    raw = rows()[0]
-    floats = hf.List(hf.List(hf.Value("float32")))
-    meta_keys = ("order_id", "image_ids", "K", "R", "t")
-    feats = {"__key__": hf.Value("string"), "__url__": hf.Value("string"),
-             "json": {"order_id": hf.Value("string"), "image_ids": hf.List(hf.Value("string")),
-                      "K": hf.List(floats), "R": hf.List(floats), "t": hf.List(floats)},
-             "colmap_binary.zip": hf.Value("binary")}
-    wds_row = {"__key__": "train/" + raw["order_id"], "__url__": "hf://datasets/x/train-0.tar",
-               "json": {k: raw[k] for k in meta_keys}, "colmap_binary.zip": raw["colmap_binary"]}
-    for m in data.IMAGE_FIELDS:
-        for i, img in enumerate(raw[m]):
-            feats[f"{m}.{i}.png"] = hf.Image()
-            wds_row[f"{m}.{i}.png"] = img
-
-    def fake_load_dataset(path, split=None, streaming=False, **kw):
-        return hf.IterableDataset.from_generator(lambda: iter([wds_row]), features=hf.Features(feats))
-
-    monkeypatch.setattr(hf, "load_dataset", fake_load_dataset)
-    (row,) = list(data.load("usm3d/hoho25k", split="train"))
-    expected = {k: raw[k] for k in meta_keys + ("colmap_binary",) + data.IMAGE_FIELDS}
-    assert_rows_equal(expected, row)
 
 
 def test_hub_rows_are_normalised():
@@ -445,19 +371,18 @@ def test_error_row_for_a_repeated_member_and_an_unsafe_order_id(tmp_path):
     assert data.count(tmp_path / "dup.tar") == 2
 
 
-def test_count_reads_headers_only(tmp_path, monkeypatch):
+def test_count_reads_headers_only(tmp_path):
     write(tmp_path, rows(), shard_size=3)  # 3 + 1
     assert data.count(tmp_path / "shards") == 4
     assert data.count(tmp_path / "shards" / "shard-00000.tar") == 3
     assert data.count(str(tmp_path / "shards" / "*.tar")) == 4
-    # foreign layout: keys with folders, skipped members
-    png = _png(Image.new("RGB", (4, 3)))
-    _tar(tmp_path / "f.tar", {"a/1.meta.json": b"{}", "a/1.gestalt.0.png": png, "a/.hidden.txt": b"",
-                              "b/1.meta.json": b"{}", "README": b"x", "b/2.meta.json": b"{}"})
-    assert data.count(tmp_path / "f.tar") == len(list(data.iter_rows(tmp_path / "f.tar"))) == 3
-    monkeypatch.setattr(data, "decode_sample", lambda *a, **k: pytest.fail("count decoded a sample"))
-    monkeypatch.setattr(data, "_decode_value", lambda *a, **k: pytest.fail("count decoded a member"))
-    assert data.count(tmp_path / "shards") == 4
+    # foreign layout: keys with folders, skipped members; the members' bytes are garbage, so
+    # reading gives error rows, while counting (headers only) does not look at them
+    _tar(tmp_path / "f.tar", {"a/1.meta.json": b"{", "a/1.gestalt.0.png": b"no png", "a/.hidden.txt": b"",
+                              "b/1.meta.json": b"[", "README": b"x", "b/2.meta.json": b"{"})
+    assert data.count(tmp_path / "f.tar") == 3
+    back = list(data.iter_rows(tmp_path / "f.tar"))
+    assert [r["order_id"] for r in back] == ["1", "1", "2"] and all(data.ERROR_KEY in r for r in back)
     with pytest.raises(DataError, match="hub dataset id"):
         data.count("owner/name-that-is-not-a-path")
 

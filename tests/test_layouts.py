@@ -1,0 +1,248 @@
+"""Tar layouts we may meet on the real data (``docs/data_layouts.md``), written here with
+``tarfile`` (not by ``write_shards``), read back through ``s23dr.data`` and ``inspect``."""
+from __future__ import annotations
+
+import functools
+import io
+import json
+import subprocess
+import sys
+import tarfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from rowfactory import tiny_row
+from s23dr import data
+from s23dr.data.__main__ import main as data_main
+from s23dr.sample import Scene
+
+REPO = Path(__file__).resolve().parents[1]
+META_FIELDS = ("order_id", "image_ids", "K", "R", "t", "wf_vertices", "wf_edges", "wf_classifications",
+               "pose_only_in_colmap")
+
+
+@functools.lru_cache(maxsize=None)
+def rows() -> tuple[dict, ...]:
+    return (tiny_row("2025", seed=11, n_points=120), tiny_row("2026", seed=12, n_points=120, pose_only=(1,)))
+
+
+@dataclass(frozen=True)
+class Layout:
+    """How a foreign writer might name the members of one sample."""
+
+    view: str = ".{i}"  # per-view token: ".{i}", "_{i:02d}", "-{i}", ".{id}"
+    meta: str = "json"  # "json" (one KEY.json), "meta.json", "npy" / "json-each" (a member per field)
+    colmap_ext: str = ""  # "" (bare KEY.colmap_binary) or ".zip"
+    depth: str = "png-mm"  # "png-mm", "png-cm", "tiff-m", "npy-m"
+
+
+def _png(img: Image.Image) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _npy(value) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(value))
+    return buf.getvalue()
+
+
+def _depth_member(img: Image.Image, kind: str) -> tuple[str, bytes]:
+    mm = np.asarray(img).astype(np.float64)
+    if kind == "png-mm":
+        return "png", _png(img)
+    if kind == "png-cm":
+        return "png", _png(Image.fromarray(np.rint(mm / 10).astype(np.uint16)))
+    metres = (mm / 1000).astype(np.float32)
+    if kind == "tiff-m":
+        buf = io.BytesIO()
+        Image.fromarray(metres, mode="F").save(buf, format="TIFF")
+        return "tiff", buf.getvalue()
+    return "npy", _npy(metres)
+
+
+def sample_members(row: dict, layout: Layout) -> dict[str, bytes]:
+    """``{member suffix: bytes}`` of one row in ``layout`` (members in a scrambled order)."""
+    out: dict[str, bytes] = {}
+    present = [k for k in META_FIELDS if k in row]
+    if layout.meta in ("json", "meta.json"):
+        out[layout.meta] = json.dumps({k: row[k] for k in present}).encode()
+    else:
+        for k in present:
+            if layout.meta == "npy" and k not in ("order_id", "image_ids"):
+                out[f"{k}.npy"] = _npy(np.asarray(row[k], dtype=np.float32 if k in "KRt" else None))
+            elif k == "order_id":
+                out["order_id.txt"] = row[k].encode()
+            else:
+                out[f"{k}.json"] = json.dumps(row[k]).encode()
+    colmap = "colmap_binary" if "colmap_binary" in row else "colmap"
+    out[colmap + layout.colmap_ext] = row[colmap]
+    for name in data.IMAGE_FIELDS:
+        for i, img in enumerate(row[name]):
+            token = layout.view.format(i=i, id=row["image_ids"][i])
+            if name == "depth":
+                ext, blob = _depth_member(img, layout.depth)
+            else:
+                ext, blob = "png", _png(img)
+            out[f"{name}{token}.{ext}"] = blob
+    return dict(sorted(out.items(), key=lambda kv: kv[0][::-1]))
+
+
+def write_tar(path: Path, samples: list[tuple[str, dict[str, bytes]]]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(path, "w") as tar:
+        for key, members in samples:
+            for suffix, blob in members.items():
+                info = tarfile.TarInfo(f"{key}.{suffix}")
+                info.size = len(blob)
+                tar.addfile(info, io.BytesIO(blob))
+    return path
+
+
+def assert_same_row(want: dict, got: dict, depth_atol: float = 0) -> None:
+    assert set(want) == set(got)
+    for k in want:
+        if k in data.IMAGE_FIELDS:
+            assert len(want[k]) == len(got[k]), k
+            for a, b in zip(want[k], got[k]):
+                assert a.size == b.size, k
+                np.testing.assert_allclose(np.asarray(b, np.float64), np.asarray(a, np.float64), atol=depth_atol
+                                           if k == "depth" else 0, err_msg=k)
+            if k == "depth":
+                assert all(b.mode == "I;16" or np.asarray(b).dtype == np.uint16 for b in got[k])
+        elif k in data.COLMAP_FIELDS:
+            assert got[k] == want[k]
+        else:
+            np.testing.assert_allclose(np.asarray(got[k], dtype=float), np.asarray(want[k], dtype=float),
+                                       err_msg=k) if k not in ("order_id", "image_ids", "pose_only_in_colmap") \
+                else None
+            if k in ("order_id", "image_ids", "pose_only_in_colmap"):
+                assert got[k] == want[k], k
+
+
+LAYOUTS = {
+    "webdataset .N, bare colmap, KEY.json": Layout(),
+    "webdataset _NN": Layout(view="_{i:02d}", colmap_ext=".zip"),
+    "webdataset -N, meta.json": Layout(view="-{i}", meta="meta.json"),
+    "image-id keys": Layout(view=".{id}"),
+    "per-field .npy": Layout(meta="npy"),
+    "per-field .json": Layout(meta="json-each", colmap_ext=".zip"),
+    "depth in centimetres": Layout(depth="png-cm"),
+    "depth float TIFF metres": Layout(depth="tiff-m"),
+    "depth .npy metres": Layout(view="_{i}", depth="npy-m"),
+}
+
+
+@pytest.mark.parametrize("name", list(LAYOUTS))
+def test_layout_reads_back_as_the_canonical_row(tmp_path, name):
+    layout = LAYOUTS[name]
+    shard = write_tar(tmp_path / "shards" / "x-000.tar",
+                      [(f"sample{i:03d}", sample_members(r, layout)) for i, r in enumerate(rows())])
+    back = list(data.iter_rows(shard))
+    assert [r.get(data.ERROR_KEY) for r in back] == [None, None]
+    # centimetres lose up to 5 mm; metres stored as float32 up to a few tenths of a mm
+    atol = {"png-cm": 5.0, "tiff-m": 1.0, "npy-m": 1.0}.get(layout.depth, 0.0)
+    for want, got in zip(rows(), back):
+        assert_same_row(want, got, depth_atol=atol)
+        Scene.from_row(got)
+    assert data.count(shard) == 2
+
+
+def test_inspect_maps_every_member_of_each_layout(tmp_path, capsys):
+    for n, (name, layout) in enumerate(LAYOUTS.items()):
+        write_tar(tmp_path / "all" / f"layout-{n:02d}.tar", [(f"s{n}", sample_members(rows()[n % 2], layout))])
+    assert data_main(["inspect", str(tmp_path / "all"), "--n", str(len(LAYOUTS))]) == 0
+    out = capsys.readouterr().out
+    assert f"all {len(LAYOUTS)} inspected samples map cleanly and become Scenes" in out
+    assert "UNMAPPED" not in out and "MISSING" not in out
+    assert "s0.colmap_binary " in out and "-> colmap_binary" in out  # the bare member
+    assert "-> gestalt[_00]" not in out and "s1.gestalt_00.png" in out  # _NN is a view suffix
+    assert "views ordered by: ade image id" in out  # image-id keys
+    assert "unit cm (guessed" in out and "unit m (guessed" in out and "converted to 16-bit mm" in out
+    assert "COLMAP: colmap_binary, binary model, legacy layout" in out
+    assert "COLMAP: colmap, text model" in out and "pose-only views: 1 of 3" in out
+    assert "up axis -Y" in out and "up axis +Y" in out
+    assert "GT: 6 vertices, 7 edges, classes: eave 2, rake 4, ridge 1" in out
+
+
+def test_inspect_names_an_unknown_member_and_a_missing_field(tmp_path, capsys):
+    members = sample_members(rows()[0], Layout())
+    members = {("depthmap.0.exr" if k.startswith("depth.0") else k): v for k, v in members.items()}
+    members["notes.yaml"] = b"a: 1"
+    write_tar(tmp_path / "odd.tar", [("k", members)])
+    assert data_main(["inspect", str(tmp_path / "odd.tar")]) == 1
+    out = capsys.readouterr().out
+    assert "k.depthmap.0.exr" in out and "UNMAPPED: unknown extension 'exr'" in out
+    assert "UNMAPPED members: k.depthmap.0.exr, k.notes.yaml" in out
+    assert "1 of 1 inspected samples are not understood; unmapped members: depthmap.0.exr, notes.yaml" in out
+    # the Scene needs all views of depth: depth[0] missing -> it says which
+    assert "depth' lacks views [0]" in out
+    # a sample with no depth at all: a missing field
+    no_depth = {k: v for k, v in sample_members(rows()[0], Layout()).items() if not k.startswith("depth")}
+    write_tar(tmp_path / "nodepth.tar", [("k", no_depth)])
+    assert data_main(["inspect", str(tmp_path / "nodepth.tar")]) == 1
+    out = capsys.readouterr().out
+    assert "MISSING fields the Scene needs: depth" in out and "missing fields: depth" in out
+
+
+def test_unknown_extra_member_is_dropped_and_the_row_still_reads(tmp_path, caplog):
+    members = sample_members(rows()[0], Layout())
+    members["preview.webm"] = b"xx"
+    write_tar(tmp_path / "x.tar", [("k", members)])
+    with caplog.at_level("WARNING", logger="s23dr.data"):
+        (row,) = data.iter_rows(tmp_path / "x.tar")
+    assert data.ERROR_KEY not in row and "cannot map member k.preview.webm" in caplog.text
+    Scene.from_row(row)
+
+
+def test_depth_unit_can_be_fixed_by_the_environment(tmp_path, monkeypatch):
+    shard = write_tar(tmp_path / "cm.tar", [("k", sample_members(rows()[0], Layout(depth="png-cm")))])
+    monkeypatch.setenv(data.DEPTH_UNIT_ENV, "mm")  # wrong on purpose: taken as told
+    (row,) = data.iter_rows(shard)
+    want = np.rint(np.asarray(rows()[0]["depth"][0], np.float64) / 10)
+    np.testing.assert_array_equal(np.asarray(row["depth"][0]), want)
+    monkeypatch.setenv(data.DEPTH_UNIT_ENV, "furlong")
+    (bad,) = data.iter_rows(shard)
+    assert "S23DR_DEPTH_UNIT='furlong'" in bad[data.ERROR_KEY]
+
+
+def test_script_on_a_bare_webdataset_layout_writes_real_rows(tmp_path):
+    """The issue's failure: bare KEY.colmap_binary, KEY.K.npy, KEY.gestalt.IMAGEID.png, the rest in KEY.json."""
+    import pyarrow.parquet as pq
+
+    samples = []
+    for i, r in enumerate(rows()):
+        m = sample_members(r, Layout(view=".{id}"))
+        meta = json.loads(m.pop("json"))
+        m["K.npy"] = _npy(np.asarray(meta.pop("K"), np.float32))
+        m["json"] = json.dumps(meta).encode()
+        samples.append((r["order_id"], m))
+    write_tar(tmp_path / "wds" / "test-000.tar", samples)
+    out = tmp_path / "sub.parquet"
+    proc = subprocess.run([sys.executable, str(REPO / "script.py"), "--data", str(tmp_path / "wds"), "--method",
+                           "baseline", "--workers", "1", "--output", str(out)],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "first sample" in proc.stderr and "read: 3 views" in proc.stderr
+    table = pq.read_table(out).to_pylist()
+    assert [r["order_id"] for r in table] == [r["order_id"] for r in rows()]
+    assert all(np.any(np.asarray(r["wf_vertices"])) for r in table)  # predictions, not empty solutions
+
+
+def test_script_says_at_once_when_samples_cannot_be_read(tmp_path):
+    members = {k: v for k, v in sample_members(rows()[0], Layout()).items() if not k.startswith("ade")}
+    members = {k.replace("gestalt", "segm"): v for k, v in members.items()}
+    write_tar(tmp_path / "odd" / "test-000.tar", [(f"k{i}", members) for i in range(3)])
+    proc = subprocess.run([sys.executable, str(REPO / "script.py"), "--data", str(tmp_path / "odd"), "--method",
+                           "baseline", "--workers", "1", "--output", str(tmp_path / "sub.parquet")],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert proc.returncode == 1
+    assert "FIRST SAMPLE UNREADABLE" in proc.stderr and "no member gives the field(s) ['gestalt', 'ade']" in proc.stderr
+    assert f"python -m s23dr.data inspect {tmp_path / 'odd'} --n 3" in proc.stderr
+    assert "3 of 3 samples could not be read" in proc.stderr
+    assert (tmp_path / "sub.parquet").is_file()  # the rows are still written
