@@ -10,7 +10,9 @@ Locally::
 
     python script.py                                 # demo: 8 synthetic scenes, prints the score table
     python script.py --data DIR --output sub.parquet # any source s23dr.data reads (folder, glob, hub id)
+    python script.py --data OWNER/NAME --split validation   # one split of a hub dataset (streamed)
     python script.py --data DIR --method baseline --limit 20 --workers 2 --time-limit 600
+    python script.py --data DIR --weights runs/NAME/weights   # an entry from another weights folder
 
 Every sample gets one row, in input order; a sample that fails gets the empty solution.
 Logs go to stderr; the score table (when the data has GT) to stdout.
@@ -25,7 +27,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
@@ -95,12 +97,18 @@ class Plan:
     workers: int
     time_limit: float | None
     limit: int | None
+    split: str | None = None
+    revision: str | None = None
+    trust_remote_code: bool = False
+    token: str | None = field(default=None, repr=False)  # params.json's; never logged
 
 
-def default_method(weights: Path = WEIGHTS) -> str:
+def default_method(weights: Path | None = None) -> str:
     """The method named in ``weights/entry.json`` (the shipped choice, made from the measured
     ablation), else "pointnet" when its weights are there and it is registered, else
-    "baseline-tuned" when ``weights/baseline_tuned.json`` exists, else "baseline"."""
+    "baseline-tuned" when ``weights/baseline_tuned.json`` exists, else "baseline".
+    ``weights``: default the methods' folder (``weights/``, or ``--weights DIR``)."""
+    weights = weights if weights is not None else weights_dir()
     entry = weights / "entry.json"
     if entry.is_file():
         name = json.loads(entry.read_text()).get("method")
@@ -120,8 +128,9 @@ def default_method(weights: Path = WEIGHTS) -> str:
     return "baseline"
 
 
-def pointnet_ready(weights: Path = WEIGHTS) -> bool:
-    """The "pointnet" method is registered and its weights are in ``weights``."""
+def pointnet_ready(weights: Path | None = None) -> bool:
+    """The "pointnet" method is registered and its weights are in ``weights`` (default: the methods' folder)."""
+    weights = weights if weights is not None else weights_dir()
     if not all(any(weights.glob(g)) for g in POINTNET_GLOBS):
         return False
     from s23dr.methods import available
@@ -132,6 +141,21 @@ def pointnet_ready(weights: Path = WEIGHTS) -> bool:
     predict = sys.modules.get("s23dr.pointnet.predict")
     ready = getattr(predict, "weights_ready", None)
     return bool(ready(weights)) if callable(ready) else True
+
+
+def weights_dir() -> Path:
+    """The folder the methods read their weights from (``s23dr.methods.weights_dir``)."""
+    from s23dr.methods import weights_dir as folder
+
+    return folder()
+
+
+def weights_folder_arg(text: str) -> Path:
+    """``--weights``: an existing folder."""
+    path = Path(text)
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is not a folder")
+    return path
 
 
 def cpu_count() -> int:
@@ -160,11 +184,14 @@ def fetch_test_data(params: Params, folder: Path) -> bool:
     try:
         from huggingface_hub import snapshot_download
 
-        snapshot_download(params.dataset, repo_type="dataset", local_dir=str(folder), token=params.token or None)
+        from s23dr.data.hub import hub_errors
+
+        with hub_errors(params.dataset):
+            snapshot_download(params.dataset, repo_type="dataset", local_dir=str(folder), token=params.token or None)
         return True
     except Exception as exc:
-        log.error("could not download the test dataset %s into %s: %s: %s",
-                  params.dataset, folder, type(exc).__name__, exc)
+        log.error("could not download the test dataset %s into %s: %s", params.dataset, folder,
+                  exc if type(exc).__name__ == "DataError" else f"{type(exc).__name__}: {exc}")
         return False
 
 
@@ -186,14 +213,14 @@ def make_demo(demo: Demo) -> Path:
     return folder
 
 
-def count_in_background(source: str) -> Callable[[], int | None]:
+def count_in_background(source: str, split: str | None = None) -> Callable[[], int | None]:
     """Count the samples of a local source in a thread; the callable returns None until done."""
     box: dict[str, int | None] = {"n": None}
 
     def work() -> None:
         try:
             t0 = time.monotonic()
-            box["n"] = count_samples(source)
+            box["n"] = count_samples(source, split)
             if box["n"] is not None:
                 log.info("%d samples in %s (counted in %.1f s)", box["n"], source, time.monotonic() - t0)
         except Exception as exc:
@@ -203,13 +230,13 @@ def count_in_background(source: str) -> Callable[[], int | None]:
     return lambda: box["n"]
 
 
-def count_samples(source: str) -> int | None:
+def count_samples(source: str, split: str | None = None) -> int | None:
     """Samples of a local source (``s23dr.data.count``, tar headers only); None for a hub id."""
     from s23dr.data import count, resolve
 
-    if resolve(source).kind == "hub":
+    if resolve(source, split).kind == "hub":
         return None
-    return count(source)
+    return count(source, split)
 
 
 # --------------------------------------------------------------------------- planning
@@ -218,8 +245,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
-    p.add_argument("--data", help="source: shard folder/glob, competition folder or hub id (default: "
-                                  "competition data with params.json, else the synthetic demo)")
+    from s23dr.data import add_source_args
+
+    add_source_args(p, required=False, help="source: shard folder/glob, competition folder or hub id (default: "
+                                            "competition data with params.json, else the synthetic demo)")
     p.add_argument("--method", help="method name (default: pointnet / baseline-tuned / baseline, "
                                     "whichever weights/ supports)")
     p.add_argument("--fallback", default="baseline", help="cheaper method for failures and the time guard "
@@ -229,6 +258,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     p.add_argument("--time-limit", type=float, help="seconds for the whole run (default: params' time_limit)")
     p.add_argument("--params", type=Path, help="params.json (default: ./params.json when present)")
+    p.add_argument("--weights", type=weights_folder_arg, help="entry folder to run (vertex_net.*, edge_net.*, "
+                                                              "*_tuned.json, entry.json; default: weights/)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p.parse_args(argv)
 
@@ -251,10 +282,11 @@ def make_plan(args: argparse.Namespace) -> Plan:
             source = str(folder)
         outputs = (args.output,) if args.output else tuple(Path(params.output_path) / n for n in params.submission_filenames)
         limit_s = args.time_limit if args.time_limit is not None else params.time_limit
-        return Plan("competition", source, outputs, method, fallback, workers, limit_s, args.limit)
+        return Plan("competition", source, outputs, method, fallback, workers, limit_s, args.limit,
+                    args.split, args.revision, args.trust_remote_code, params.token)
     if args.data is not None:
         return Plan("local", args.data, (args.output or Path("submission.parquet"),), method, fallback,
-                    workers, args.time_limit, args.limit)
+                    workers, args.time_limit, args.limit, args.split, args.revision, args.trust_remote_code)
     folder = make_demo(Demo())
     return Plan("demo", str(folder), (args.output or folder / "submission.parquet",), method, fallback,
                 workers, args.time_limit, args.limit)
@@ -264,9 +296,9 @@ def make_plan(args: argparse.Namespace) -> Plan:
 
 def run(plan: Plan):
     """Stream the rows through the method into the submission file(s); returns the RunSummary."""
-    from itertools import islice
+    from itertools import chain, islice
 
-    from s23dr.data import load
+    from s23dr.data import DataError, load
     from s23dr.runner import predict_rows
     from s23dr.submission import SubmissionWriter, convert
 
@@ -276,21 +308,30 @@ def run(plan: Plan):
              plan.mode, plan.source, ", ".join(map(str, plan.outputs)), plan.method, plan.fallback,
              plan.workers, f"{plan.time_limit:.0f} s" if plan.time_limit else "none")
     try:
-        rows = load(plan.source)
+        rows = iter(load(plan.source, plan.split, revision=plan.revision, token=plan.token,
+                         trust_remote_code=plan.trust_remote_code))
+        first = next(rows, None)
     except Exception as exc:  # nothing readable there: say what and where, no traceback
-        log.error("cannot read the data %s: %s: %s", plan.source, type(exc).__name__, exc)
+        log.error("cannot read the data %s: %s", plan.source, exc if isinstance(exc, DataError)
+                  else f"{type(exc).__name__}: {exc}")
         raise SystemExit(1) from exc
+    if first is not None:
+        check_first_row(first, plan)
+        rows = chain([first], rows)
     if plan.limit is not None:
         rows = islice(rows, plan.limit)
-    counter = count_in_background(plan.source)
+    counter = count_in_background(plan.source, plan.split)
+    watch = ReadWatch(plan)
     total = (lambda: min(plan.limit, counter() or plan.limit)) if plan.limit is not None else counter
 
     primary = sorted(plan.outputs, key=lambda p: p.suffix.lower() == ".json")[0]
     with SubmissionWriter(primary) as writer:
         summary = predict_rows(
             rows, plan.method, workers=plan.workers, time_limit=plan.time_limit, fallback=plan.fallback,
-            on_result=lambda r: writer.write_wireframe(r.order_id, r.wireframe), total=total, start=START,
+            on_result=lambda r: (writer.write_wireframe(r.order_id, r.wireframe), watch.add(r)), total=total,
+            start=START,
         )
+    watch.finish()
     for other in plan.outputs:
         if other != primary:
             convert(primary, other)
@@ -298,7 +339,60 @@ def run(plan: Plan):
     if summary.data_error:
         log.error("the data stopped early (%s): the submission misses the samples after row %d",
                   summary.data_error, summary.n)
+    if watch.mostly_unreadable:
+        log.error("%d of %d samples could not be read (empty rows written); run `%s`", watch.unreadable, watch.n,
+                  inspect_command(plan))
+        if plan.mode != "competition":  # locally, a failing exit status; the competition keeps its file
+            raise SystemExit(1)
     return summary
+
+
+def inspect_command(plan: Plan) -> str:
+    """The ``inspect`` command line for the plan's source."""
+    extra = "".join(f" --{k} {v}" for k, v in (("split", plan.split), ("revision", plan.revision)) if v)
+    return f"python -m s23dr.data inspect {plan.source}{extra} --n 3"
+
+
+def check_first_row(row: dict, plan: Plan) -> bool:
+    """Log loudly whether the first sample became a ``Scene`` (and what it holds)."""
+    from s23dr.data.inspect import check_row
+
+    ok, line = check_row(row)
+    if ok:
+        log.info("first %s", line)
+    else:
+        log.error("FIRST SAMPLE UNREADABLE: %s. If the next ones fail too the submission will be empty rows: "
+                  "run `%s` to see how each member was mapped", line, inspect_command(plan))
+    return ok
+
+
+class ReadWatch:
+    """Counts the samples that could not be read (Scene errors), and says so early and loudly."""
+
+    WINDOW = 10  # results looked at before judging
+
+    def __init__(self, plan: Plan):
+        self.plan, self.n, self.unreadable, self.warned = plan, 0, 0, False
+
+    def add(self, result: Any) -> None:
+        self.n += 1
+        self.unreadable += bool(result.failed and (result.reason or "").startswith("SceneError"))
+        if self.n == self.WINDOW:
+            self._judge()
+
+    def _judge(self) -> None:
+        if not self.warned and self.unreadable * 2 > self.n:
+            self.warned = True
+            log.error("%d of the first %d samples could not be read and get empty rows: the data layout is "
+                      "probably not understood; run `%s`", self.unreadable, self.n, inspect_command(self.plan))
+
+    @property
+    def mostly_unreadable(self) -> bool:
+        return self.n > 0 and self.unreadable * 2 > self.n
+
+    def finish(self) -> None:
+        if self.n < self.WINDOW:
+            self._judge()
 
 
 def check_methods(plan: Plan) -> Plan:
@@ -337,9 +431,14 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname).1s %(name)s: %(message)s", datefmt="%H:%M:%S")
     previous = signal.signal(signal.SIGTERM, _terminate)
+    from contextlib import nullcontext
+
+    from s23dr.methods import weights_folder
+
     try:
-        plan = check_methods(make_plan(args))
-        summary = run(plan)
+        with weights_folder(args.weights) if args.weights else nullcontext():
+            plan = check_methods(make_plan(args))
+            summary = run(plan)
     finally:
         signal.signal(signal.SIGTERM, previous)
     print_table(summary, plan.method)

@@ -14,6 +14,7 @@ unions is cleared before every call (timings of a first call) unless ``--warm`` 
 a ground truth scored again, as when tuning).
 
     python benchmarks/bench_metric.py [--scenes 30] [--seed 0] [--repeat 3] [--gt noisy|exact] [--warm]
+    python benchmarks/bench_metric.py --sweep 20 [--scenes 10] [--gt exact]   # many predictions per GT
 """
 from __future__ import annotations
 
@@ -107,6 +108,39 @@ def predict(rng: np.random.Generator, v: np.ndarray, e: np.ndarray) -> tuple[np.
     return pv, np.concatenate([pe, np.array(extra, dtype=int).reshape(-1, 2)])
 
 
+def bench_sweep(args: argparse.Namespace, rng: np.random.Generator, official_hss) -> None:
+    """``--sweep K``: per GT, K predictions scored by the official, by ``hss`` and by ``hss_many``."""
+    gts = [roof_scene(rng) if args.gt == "noisy" else exact_roof_scene(rng) for _ in range(args.scenes)]
+    preds = [[predict(rng, gv, ge) for _ in range(args.sweep)] for gv, ge in gts]
+    hss(*preds[0][0], *gts[0])  # warm up imports
+    official_hss(*preds[0][0], *gts[0])
+    wall = {k: 0.0 for k in ("official", "s23dr hss", "s23dr hss_many")}
+    cpu = dict(wall)
+    worst = 0.0
+    for (gv, ge), ps in zip(gts, preds):  # per GT in turn, so that load changes hit all three alike
+        out = {}
+        for name in wall:
+            metric._UNION_CACHE.clear()  # every GT starts cold (its union is then cached by hss as well)
+            t_cpu, t_wall = time.process_time(), time.perf_counter()
+            if name == "official":
+                out[name] = [tuple(map(float, official_hss(pv, pe, gv, ge))) for pv, pe in ps]
+            elif name == "s23dr hss":
+                out[name] = [tuple(hss(pv, pe, gv, ge)) for pv, pe in ps]
+            else:
+                out[name] = [tuple(r) for r in metric.hss_many(ps, gv, ge)]
+            wall[name] += time.perf_counter() - t_wall
+            cpu[name] += time.process_time() - t_cpu
+        for name in ("s23dr hss", "s23dr hss_many"):
+            worst = max(worst, float(np.abs(np.subtract(out[name], out["official"])).max()))
+    n = args.scenes * args.sweep
+    n_touch = sum(metric._touching_caps(metric._prisms(*metric._edge_endpoints(gv, ge), 0.5)) for gv, ge in gts)
+    log.info("%d GT scenes (%s GT, %d with touching caps) x %d predictions", args.scenes, args.gt, n_touch, args.sweep)
+    log.info("%-16s %18s %18s %12s", "impl", "wall s / pred", "cpu s / pred", "official /")
+    for name in wall:
+        log.info("%-16s %18.4f %18.4f %11.2fx", name, wall[name] / n, cpu[name] / n, wall["official"] / wall[name])
+    log.info("max |difference| from the official in (hss, f1, iou): %.2e", worst)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=30)
@@ -114,11 +148,17 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3, help="timings per scene; the minimum is kept")
     parser.add_argument("--gt", choices=("noisy", "exact"), default="noisy", help="ground truth: 2 cm jitter or none")
     parser.add_argument("--warm", action="store_true", help="keep s23dr's cache of ground-truth unions")
+    parser.add_argument("--sweep", type=int, metavar="K",
+                        help="instead: K predictions per GT (a threshold sweep's shape), scored by the official, "
+                             "by one s23dr hss call each and by one hss_many per GT")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from hoho2025.metric_helper import hss as official_hss
 
     rng = np.random.default_rng(args.seed)
+    if args.sweep:
+        bench_sweep(args, rng, official_hss)
+        return
     scenes = []
     for _ in range(args.scenes):
         gv, ge = roof_scene(rng) if args.gt == "noisy" else exact_roof_scene(rng)

@@ -32,9 +32,12 @@ def baseline() -> Baseline:
 
 
 @register("baseline-tuned")
-def baseline_tuned(path: Path = TUNED_PATH) -> Baseline:
-    """The baseline with the tuned ``Params`` from ``weights/baseline_tuned.json``."""
-    if not Path(path).is_file():
+def baseline_tuned(path: Path | None = None) -> Baseline:
+    """The baseline with the tuned ``Params`` from ``baseline_tuned.json`` in the weights folder (``weights/``)."""
+    from s23dr.methods import weights_dir
+
+    path = Path(path) if path is not None else weights_dir() / TUNED_PATH.name
+    if not path.is_file():
         raise FileNotFoundError(
             f"{path} is missing: make it with "
             "`python -m handcrafted_baseline.tune --data DIR --trials N` "

@@ -67,11 +67,13 @@ class DataSpec:
     synth_scenes: int = 0
     synth_size: tuple[int, int] | None = None
     limit: int | None = None
+    split: str | None = None  # split of ``data`` (s23dr.data sources)
 
     def describe(self) -> str:
         """One line naming the data, for logs and the weights' metadata."""
         if self.data is not None:
-            return f"shards {self.data}" + (f" (first {self.limit})" if self.limit else "")
+            return (f"shards {self.data}" + (f" split {self.split}" if self.split else "")
+                    + (f" (first {self.limit})" if self.limit else ""))
         size = f", {self.synth_size[0]}x{self.synth_size[1]}" if self.synth_size else ""
         return f"synthetic seed {self.synth_seed}, {self.synth_scenes} scenes, 2025/2026 alternating{size}"
 
@@ -86,7 +88,7 @@ class DataSpec:
         """(index, row) of every shard row."""
         from s23dr.data import iter_rows
 
-        for k, row in enumerate(iter_rows(self.data)):
+        for k, row in enumerate(iter_rows(self.data, self.split)):
             if self.limit is not None and k >= self.limit:
                 break
             yield k, row
@@ -359,20 +361,23 @@ def tune(train: DataSpec, trials: int, workers: int = 1, study_db: str | None = 
     return meta
 
 
-def _spec(data: str | None, seed: int | None, n: int, size: Sequence[int] | None, limit: int | None) -> DataSpec | None:
+def _spec(data: str | None, seed: int | None, n: int, size: Sequence[int] | None, limit: int | None,
+          split: str | None = None) -> DataSpec | None:
     if data is None and seed is None:
         return None
-    return DataSpec(data, seed, n, tuple(size) if size else None, limit)
+    return DataSpec(data, seed, n, tuple(size) if size else None, limit, split)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", help="training shards (anything s23dr.data.iter_rows reads)")
+    ap.add_argument("--split", help="split of --data (required where it has several)")
     ap.add_argument("--synth-seed", type=int, help="generate training rows with make_row instead")
     ap.add_argument("--synth-scenes", type=int, default=100)
     ap.add_argument("--synth-size", type=int, nargs=2, metavar=("W", "H"), help="synthetic image size")
     ap.add_argument("--val", help="validation shards")
+    ap.add_argument("--val-split", help="split of --val (e.g. validation when --val is the same hub id)")
     ap.add_argument("--val-synth-seed", type=int, help="synthetic validation rows (seed disjoint from train)")
     ap.add_argument("--val-synth-scenes", type=int, default=100)
     ap.add_argument("--limit", type=int, help="use only the first N rows of --data/--val")
@@ -387,12 +392,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if a.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    train = _spec(a.data, a.synth_seed, a.synth_scenes, a.synth_size, a.limit)
+    train = _spec(a.data, a.synth_seed, a.synth_scenes, a.synth_size, a.limit, a.split)
     if train is None:
         ap.error("give --data DIR or --synth-seed S")
     if a.data is None and a.val_synth_seed == a.synth_seed:
         ap.error("--val-synth-seed must differ from --synth-seed (disjoint scenes)")
-    val = _spec(a.val, a.val_synth_seed, a.val_synth_scenes, a.synth_size, a.limit)
+    val = _spec(a.val, a.val_synth_seed, a.val_synth_scenes, a.synth_size, a.limit, a.val_split)
     tune(train, a.trials, a.workers, a.study_db, val, a.out, a.study_name, a.seed, a.max_minutes)
 
 

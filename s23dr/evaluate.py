@@ -552,16 +552,19 @@ class _SweepTask:
     i_hold: int | None  # row of the edge sweep when it is known up front (hold="paper")
 
 
-def _metrics(pred, gt) -> tuple[float, ...]:
+def _metrics(pred, gt, cache=None) -> tuple[float, ...]:
+    """HSS, F1, IoU and the edge fields of ``pred``; ``cache``: the ``metric.GTCache`` of ``gt``."""
     from .metric import hss
 
-    r = hss(pred.vertices, pred.edges, gt.vertices, gt.edges)
+    r = cache.hss(pred.vertices, pred.edges) if cache is not None else hss(pred.vertices, pred.edges,
+                                                                           gt.vertices, gt.edges)
     e = edge_fields(pred, gt)
     return (float(r.hss), float(r.f1), float(r.iou), *(e[k] for k in EDGE_FIELDS))
 
 
 class _SceneGrid:
-    """Unique wireframes of one scene over the threshold grid, their metrics computed on demand."""
+    """Unique wireframes of one scene over the threshold grid, their metrics computed on demand
+    (against one ``metric.GTCache`` of the scene's GT: its side of the HSS is computed once)."""
 
     def __init__(self, gt, shape: tuple[int, int]):
         self.gt = gt
@@ -569,9 +572,17 @@ class _SceneGrid:
         self.wireframes: list[Any] = []
         self.metrics: dict[int, tuple[float, ...]] = {}
         self._seen: dict[tuple[bytes, bytes, int], int] = {}
+        self._cache = None
 
-    def __getstate__(self) -> dict[str, Any]:  # the lookup table does not travel between processes
-        return {**self.__dict__, "_seen": {}}
+    def __getstate__(self) -> dict[str, Any]:  # the lookup table and GT cache do not travel between processes
+        return {**self.__dict__, "_seen": {}, "_cache": None}
+
+    def _gt_cache(self):
+        if self._cache is None:
+            from .metric import GTCache
+
+            self._cache = GTCache(self.gt.vertices, self.gt.edges)
+        return self._cache
 
     def put(self, i: int, j: int, wf) -> None:
         key = (wf.vertices.tobytes(), wf.edges.tobytes(), len(wf.vertices))
@@ -584,7 +595,7 @@ class _SceneGrid:
     def metric(self, i: int, j: int) -> tuple[float, ...]:
         k = int(self.index[i, j])
         if k not in self.metrics:
-            self.metrics[k] = _metrics(self.wireframes[k], self.gt)
+            self.metrics[k] = _metrics(self.wireframes[k], self.gt, self._gt_cache())
         return self.metrics[k]
 
     def column(self, j: int) -> list[tuple[float, ...]]:
@@ -985,8 +996,10 @@ def _jsonable_floats(obj: Any) -> Any:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    from .data import add_source_args
+
     p = argparse.ArgumentParser(prog="python -m s23dr.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--data", required=True, help="source with GT (shard folder/glob, hub id)")
+    add_source_args(p, help="source with GT (shard folder/glob, hub id)")
     p.add_argument("--methods", help="comma-separated method names (default: baseline, "
                                      "or none when --submission, --ablation or --sweep is given)")
     p.add_argument("--submission", type=Path, help="score this submission file against the data's GT")
@@ -1009,9 +1022,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--json", type=Path, help="write records and summary (and ablation, sweeps) here")
     p.add_argument("--figures", type=Path, help="folder for the HSS histograms, scene drawings and sweep plots")
     p.add_argument("--draw", type=int, default=3, help="scenes to draw per method with --figures (default 3)")
+    p.add_argument("--weights", type=Path, help="weights folder the methods read (vertex_net.*, edge_net.*, "
+                                                "*_tuned.json; default: weights/)")
     args = p.parse_args(argv)
     if args.ablation and args.methods:
         p.error("--ablation runs its own methods: leave out --methods")
+    if args.weights is not None and not args.weights.is_dir():
+        p.error(f"--weights {args.weights} is not a folder")
     if args.save_thresholds and not (args.sweep or args.ablation) or (args.save_thresholds and args.no_sweep):
         p.error("--save-thresholds needs a sweep (--sweep, or --ablation without --no-sweep)")
     return args
@@ -1025,14 +1042,27 @@ def _write_json(path: Path, obj: Any) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.weights is not None:  # the methods read their weights from there, in this call only
+        from .methods import weights_folder
+
+        with weights_folder(args.weights):
+            return _main(args)
+    return _main(args)
+
+
+def _main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname).1s %(name)s: %(message)s", datefmt="%H:%M:%S")
-    from .data import load
+    from .data import DataError, load, source_options
 
     workers = args.workers or len(os.sched_getaffinity(0))
     default = "" if (args.submission or args.ablation or args.sweep) else "baseline"
     names = [m for m in (args.methods or default).split(",") if m]
-    rows = load(args.data)
+    try:
+        rows = load(args.data, **source_options(args))
+    except DataError as exc:  # a source that cannot be read: one line, no traceback
+        log.error("cannot read %s: %s", args.data, exc)
+        return 2
     report: dict[str, Any] = {"records": [], "summary": {}}
     if names:
         report = evaluate_methods(rows, names, workers=workers, limit=args.limit, fallback=args.fallback,

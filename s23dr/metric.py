@@ -53,7 +53,7 @@ from scipy.optimize import linear_sum_assignment
 
 log = logging.getLogger(__name__)
 
-__all__ = ["HSSResult", "hss", "corner_f1", "edge_iou", "aggregate", "score_scenes"]
+__all__ = ["HSSResult", "hss", "hss_many", "GTCache", "corner_f1", "edge_iou", "aggregate", "score_scenes"]
 
 _SECTIONS = 6
 _THETA = np.linspace(0.0, np.pi * 2.0, _SECTIONS + 1)[:-1]  # as trimesh.creation.revolve
@@ -586,18 +586,22 @@ def _union_mesh(ends: tuple[np.ndarray, np.ndarray], radius: float) -> tuple[np.
 
 
 def _iou_replica(
-    pa_ends: tuple[np.ndarray, np.ndarray], pb_ends: tuple[np.ndarray, np.ndarray], radius: float
+    pa_ends: tuple[np.ndarray, np.ndarray], pb_ends: tuple[np.ndarray, np.ndarray], radius: float,
+    gt: "GTCache | None" = None,
 ) -> float:
     """IoU exactly as ``compute_mesh_iou_VOLUME`` computes it: same float32 meshes, same
     pairwise cascade of manifold unions, same intersection of the two unions' meshes and the
-    same fallback (union of pairwise prism intersections) when a union is not a volume."""
-    ua, ub = _side_union(pa_ends, radius, cache=False), _side_union(pb_ends, radius)
+    same fallback (union of pairwise prism intersections) when a union is not a volume.
+    ``gt`` (the ``GTCache`` of side b) keeps side b's union, its re-imported solid and prisms."""
+    ua = _side_union(pa_ends, radius, cache=False)
+    ub = gt.union() if gt is not None else _side_union(pb_ends, radius)
     if ua.is_volume and ub.is_volume:
-        inter = _mesh_volume(*_as_mesh(_from_mesh(ua.mesh) ^ _from_mesh(ub.mesh)))
+        solid_b = gt.union_solid() if gt is not None else _from_mesh(ub.mesh)
+        inter = _mesh_volume(*_as_mesh(_from_mesh(ua.mesh) ^ solid_b))
     else:  # the official's fallback
         va = _official_vertices(*pa_ends, radius)
-        vb = _official_vertices(*pb_ends, radius)
-        sa, sb = _solids(va), _solids(vb)
+        vb = gt.official_vertices() if gt is not None else _official_vertices(*pb_ends, radius)
+        sa, sb = _solids(va), (gt.solids() if gt is not None else _solids(vb))
         lo_a, hi_a = va.min(axis=1), va.max(axis=1)
         lo_b, hi_b = vb.min(axis=1), vb.max(axis=1)
         pieces = []
@@ -763,6 +767,125 @@ def hss(
     iou = float(np.clip(edge_iou(pred_vertices, pred_edges, gt_vertices, gt_edges, edge_thresh, engine), 0, 1))
     score = 2 * f1 * iou / (f1 + iou) if (f1 + iou) > 0 else 0.0
     return HSSResult(hss=float(score), f1=f1, iou=iou)
+
+
+class GTCache:
+    """The ground-truth side of ``hss`` computed once, for scoring many predictions against one
+    GT (threshold sweeps, tuning): its vertex array, prisms and bounds, the replica screens of
+    that side (duplicate prisms, touching caps, float32 coarseness inputs), and lazily the
+    official union of its prisms, re-imported as manifold3d does, and its primitives.
+
+    ``cache.hss(pred_vertices, pred_edges)`` returns what ``hss(pred_vertices, pred_edges,
+    gt_vertices, gt_edges, vert_thresh, edge_thresh, engine)`` returns, errors included.
+    """
+
+    def __init__(self, gt_vertices: Any, gt_edges: Any, vert_thresh: float = 0.5, edge_thresh: float = 0.5,
+                 engine: str = "auto") -> None:
+        self.vert_thresh, self.radius, self.engine = vert_thresh, edge_thresh, engine
+        self.gt_vertices = _as_array(gt_vertices)
+        self.n_edges = len(gt_edges)
+        self.error: Exception | None = None  # raised (as by hss) only when a prediction reaches it
+        self.ends = (np.zeros((0, 3)), np.zeros((0, 3)))
+        self.prisms: _Prisms | None = None
+        if self.n_edges:
+            try:
+                self.ends = _edge_endpoints(gt_vertices, gt_edges)
+            except (IndexError, ValueError) as exc:
+                self.error = exc
+        if len(self.ends[0]):
+            self.prisms = _prisms(*self.ends, edge_thresh)
+            lo, hi = _bounds(self.prisms)
+            self.box = (lo.min(0), hi.max(0))
+            self.duplicate = _has_duplicate_prisms(*self.ends)
+            self.abs_max = float(np.abs(np.concatenate(self.ends)).max())
+            self.total_length = float(np.linalg.norm(self.ends[1] - self.ends[0], axis=1).sum())
+            self._touching: bool | None = None
+        self._union: _Union | None = None
+        self._solid: Any = None
+        self._vertices: np.ndarray | None = None
+        self._solids: list | None = None
+
+    def touching(self) -> bool:
+        """``_touching_caps`` of the GT prisms (computed on first need)."""
+        if self._touching is None:
+            self._touching = _touching_caps(self.prisms)
+        return self._touching
+
+    def union(self) -> _Union:
+        """The official union of the GT prisms (``_side_union``)."""
+        if self._union is None:
+            self._union = _side_union(self.ends, self.radius)
+        return self._union
+
+    def union_solid(self) -> Any:
+        """The GT union's mesh back in manifold3d, as the official intersects it."""
+        if self._solid is None:
+            self._solid = _from_mesh(self.union().mesh)
+        return self._solid
+
+    def official_vertices(self) -> np.ndarray:
+        """``_official_vertices`` of the GT edges."""
+        if self._vertices is None:
+            self._vertices = _official_vertices(*self.ends, self.radius)
+        return self._vertices
+
+    def solids(self) -> list:
+        """manifold3d solids of the GT primitives (the official's fallback path)."""
+        if self._solids is None:
+            self._solids = _solids(self.official_vertices())
+        return self._solids
+
+    def edge_iou(self, pred_vertices: Any, pred_edges: Any) -> float:
+        """``edge_iou(pred_vertices, pred_edges, gt_vertices, gt_edges, edge_thresh, engine)``."""
+        if len(pred_edges) == 0 or self.n_edges == 0:
+            return 0.0
+        ends_a = _edge_endpoints(pred_vertices, pred_edges)
+        if self.error is not None:
+            raise self.error
+        if len(ends_a[0]) == 0 or self.prisms is None:
+            return 0.0
+        pa = _prisms(*ends_a, self.radius)
+        lo_a, hi_a = _bounds(pa)
+        b_min, b_max = self.box
+        if np.any(hi_a.max(0) < b_min) or np.any(lo_a.min(0) > b_max):
+            return 0.0
+        engine = self.engine
+        if engine == "auto":
+            engine = "replica" if self._needs_replica(ends_a) or _touching_caps(pa) or self.touching() else "exact"
+        if engine == "exact":
+            return _iou_exact(pa, self.prisms)
+        if engine == "replica":
+            return _iou_replica(ends_a, self.ends, self.radius, gt=self)
+        raise ValueError(f"unknown engine {engine!r}")
+
+    def _needs_replica(self, ends_a: tuple[np.ndarray, np.ndarray]) -> bool:
+        """``_needs_replica(ends_a, gt ends, radius)`` from the cached GT terms."""
+        if _has_duplicate_prisms(*ends_a) or self.duplicate:
+            return True
+        step = float(np.spacing(np.float32(max(float(np.abs(np.concatenate(ends_a)).max()), self.abs_max))))
+        total = min(float(np.linalg.norm(ends_a[1] - ends_a[0], axis=1).sum()), self.total_length)
+        return step >= 2e-4 * self.radius or total < 1e5 * step
+
+    def hss(self, pred_vertices: Any, pred_edges: Any) -> HSSResult:
+        """``hss`` of one prediction against this GT."""
+        f1 = float(np.clip(corner_f1(pred_vertices, self.gt_vertices, thresh=self.vert_thresh), 0, 1))
+        iou = float(np.clip(self.edge_iou(pred_vertices, pred_edges), 0, 1))
+        score = 2 * f1 * iou / (f1 + iou) if (f1 + iou) > 0 else 0.0
+        return HSSResult(hss=float(score), f1=f1, iou=iou)
+
+
+def hss_many(
+    preds: Iterable[tuple[Any, Any]],
+    gt_vertices: Any,
+    gt_edges: Any,
+    vert_thresh: float = 0.5,
+    edge_thresh: float = 0.5,
+    engine: str = "auto",
+) -> list[HSSResult]:
+    """``hss`` of every ``(vertices, edges)`` prediction against one GT, its side computed once
+    (``GTCache``): the same numbers as one ``hss`` call each."""
+    cache = GTCache(gt_vertices, gt_edges, vert_thresh, edge_thresh, engine)
+    return [cache.hss(v, e) for v, e in preds]
 
 
 def aggregate(results: Sequence[HSSResult]) -> dict[str, float]:

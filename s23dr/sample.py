@@ -246,13 +246,42 @@ def _to_array(img: Any) -> np.ndarray:
         return img
     if isinstance(img, Mapping) and "bytes" in img:
         img = img["bytes"]
-    if isinstance(img, (bytes, bytearray)):
+    if isinstance(img, (bytes, bytearray, memoryview)):
+        arr = decode_image_bytes(img)
+        if arr is not None:
+            return arr
         img = Image.open(io.BytesIO(img))
     if isinstance(img, Image.Image):
         if img.mode == "P":  # palette images: colours, not indices
             img = img.convert("RGB")
         return np.array(img)
     raise TypeError(f"unsupported image type {type(img).__name__}")
+
+
+#: PNG colour types ``cv2.imdecode`` gives exactly what ``np.array(PIL.Image.open(...))`` gives
+#: (after BGR -> RGB): 0 grey (8- or 16-bit), 2 RGB, 3 palette (PIL: after ``convert("RGB")``, as
+#: ``_to_array`` does), 6 RGBA (8-bit), no transparency chunk. The rest (16-bit colour, which PIL
+#: cuts to 8 bits, grey + alpha, bit depths under 8, ``tRNS``) goes to PIL.
+_CV2_PNG_TYPES = {0: (8, 16), 2: (8,), 3: (8,), 6: (8,)}
+
+
+def decode_image_bytes(data: bytes | bytearray | memoryview) -> np.ndarray | None:
+    """Encoded image bytes -> the array ``_to_array`` makes of the PIL image, with ``cv2.imdecode``
+    (1.0-1.25x the speed of PIL on the synthetic rows' PNGs, benchmarks/profile_entry.py); None where
+    cv2 would not give the same array."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    head = bytes(buf[:33])
+    if len(head) < 33 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    depth, colour = head[24], head[25]
+    if depth not in _CV2_PNG_TYPES.get(colour, ()) or b"tRNS" in bytes(buf[: min(len(buf), 1 << 16)]):
+        return None
+    arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        return None
+    if arr.ndim == 3:
+        arr = cv2.cvtColor(arr, cv2.COLOR_BGRA2RGBA if arr.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    return arr
 
 
 def _rgb(img: Any, size: tuple[int, int], interp: int) -> np.ndarray:
@@ -289,7 +318,8 @@ def read_colmap_zip(blob: bytes) -> tuple[dict[str, dict[str, Any]], Points]:
             zf.extractall(tmp)
         model_dir = _model_dir(Path(tmp))
         rec = pycolmap.Reconstruction(str(model_dir))
-    return _images_of(rec), _points_of(rec)
+    images = _images_of(rec)
+    return images, _points_of(rec, images)
 
 
 def _model_dir(root: Path) -> Path:
@@ -309,26 +339,34 @@ def _pose(image: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _images_of(rec: Any) -> dict[str, dict[str, Any]]:
+    """Per image name its COLMAP camera and the ids of the 3D points it observes (in 2D-point order)."""
     out: dict[str, dict[str, Any]] = {}
     for image in rec.images.values():
         cam = rec.cameras[image.camera_id]
         R, t = _pose(image)
         K = np.asarray(cam.calibration_matrix(), dtype=np.float64)
-        ids = np.fromiter((p.point3D_id for p in image.points2D if p.has_point3D()), dtype=np.int64)
+        obs = image.get_observation_points2D()  # the 2D points with a 3D point, in order
+        ids = np.fromiter((p.point3D_id for p in obs), dtype=np.int64, count=len(obs))
         out[image.name] = {"camera": Camera(K, R, t, int(cam.width), int(cam.height)), "point_ids": ids}
     return out
 
 
-def _points_of(rec: Any) -> Points:
+def _points_of(rec: Any, images: dict[str, dict[str, Any]] | None = None) -> Points:
+    """The point cloud in ``rec.points3D`` order. Track lengths are counted from the images'
+    observations when ``images`` (``_images_of(rec)``) is given: in a consistent model they are
+    the same, and one ``bincount`` replaces a ``track.length()`` call per point."""
     pts = rec.points3D
     n = len(pts)
-    ids = np.empty(n, dtype=np.int64)
-    xyz = np.empty((n, 3), dtype=np.float64)
-    rgb = np.empty((n, 3), dtype=np.uint8)
-    track = np.empty(n, dtype=np.int64)
-    for k, (pid, p) in enumerate(pts.items()):
-        ids[k] = pid
-        xyz[k] = p.xyz
-        rgb[k] = p.color
-        track[k] = p.track.length()
+    ids = np.fromiter(pts.keys(), dtype=np.int64, count=n)
+    vals = list(pts.values())
+    xyz = np.array([p.xyz for p in vals], dtype=np.float64).reshape(n, 3)
+    rgb = np.array([p.color for p in vals], dtype=np.uint8).reshape(n, 3)
+    if images is None:
+        track = np.fromiter((p.track.length() for p in vals), dtype=np.int64, count=n)
+    else:
+        obs = np.concatenate([im["point_ids"] for im in images.values()] + [np.zeros(0, np.int64)])
+        order = np.argsort(ids)
+        pos = np.clip(np.searchsorted(ids[order], obs), 0, max(n - 1, 0))
+        ok = ids[order][pos] == obs if n else np.zeros(0, bool)
+        track = np.bincount(order[pos[ok]], minlength=n).astype(np.int64)
     return Points(xyz, rgb, ids, track)

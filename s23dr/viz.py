@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from .colors import EDGE_CLASS_NAMES  # noqa: E402
 from .geometry import Camera  # noqa: E402
-from .sample import Scene, Wireframe  # noqa: E402
+from .sample import Scene, SceneError, Wireframe  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -257,12 +257,12 @@ def _prediction(args: argparse.Namespace, scene: Scene) -> Wireframe | None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """``python -m s23dr.viz {sheet,scene3d,wireframes} --data SRC --index I --out PNG``."""
-    from .data import COMPETITION_DATA, row_at
+    from .data import COMPETITION_DATA, DataError, add_source_args, row_at, source_options
 
     parser = argparse.ArgumentParser(prog="python -m s23dr.viz", description=__doc__.split("\n")[0])
     parser.add_argument("kind", choices=("sheet", "scene3d", "wireframes"))
-    parser.add_argument("--data", default=str(COMPETITION_DATA), help="hub id, shard folder/glob, /tmp/data")
-    parser.add_argument("--split", default=None)
+    add_source_args(parser, required=False, default=str(COMPETITION_DATA),
+                    help="hub id, shard folder/glob, /tmp/data")
     parser.add_argument("--index", type=int, default=0, help="row number in the source")
     parser.add_argument("--out", required=True, help="PNG to write")
     parser.add_argument("--pred", help="submission (.parquet/.json) holding a prediction for the scene")
@@ -270,7 +270,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
-    scene = Scene.from_row(row_at(args.data, args.index, args.split))
+    try:
+        scene = Scene.from_row(row_at(args.data, args.index, **source_options(args)))
+    except (DataError, SceneError) as exc:  # one line, no traceback
+        raise SystemExit(f"cannot draw row {args.index} of {args.data}: {exc}") from None
     if args.kind == "sheet":
         draw_sheet(scene, args.out)
     elif args.kind == "scene3d":

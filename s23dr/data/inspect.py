@@ -22,7 +22,7 @@ import numpy as np
 
 from .members import (COLMAP_FIELDS, ERROR_KEY, IMAGE_FIELDS, KNOWN_FIELDS, MappedSample, canonical_row,
                       map_sample)
-from .shards import PARQUET_BATCH, is_parquet, tar_samples
+from .shards import file_samples, is_parquet
 from .sources import resolve
 
 log = logging.getLogger("s23dr.data")
@@ -60,7 +60,7 @@ class SampleReport:
 
 # --------------------------------------------------------------------------- raw samples
 
-def raw_samples(source: str | os.PathLike, split: str | None = None, revision: str | None = None,
+def source_samples(source: str | os.PathLike, split: str | None = None, revision: str | None = None,
                 token: str | None = None) -> Iterator[RawSample]:
     """Samples of any source as stored, before mapping."""
     src = resolve(source, split)
@@ -101,15 +101,8 @@ def raw_samples(source: str | os.PathLike, split: str | None = None, revision: s
 
 def _file_samples(where: str, opener) -> Iterator[RawSample]:
     with opener() as f:
-        if is_parquet(where):
-            import pyarrow.parquet as pq
-
-            for batch in pq.ParquetFile(f).iter_batches(batch_size=PARQUET_BATCH):
-                for row in batch.to_pylist():
-                    yield RawSample(str(row.get("order_id", "?")), row, where, "columns")
-        else:
-            for key, members, problem in tar_samples(f, where):
-                yield RawSample(key, members, where, "tar", problem)
+        for key, members, problem in file_samples(f, where):
+            yield RawSample(key, members, where, "columns" if is_parquet(where) else "tar", problem)
 
 
 # --------------------------------------------------------------------------- one sample
@@ -245,7 +238,7 @@ def _scene_lines(scene) -> list[str]:
 def inspect_source(source: str | os.PathLike, split: str | None = None, n: int = 3, revision: str | None = None,
                    token: str | None = None) -> list[SampleReport]:
     """Reports of the first ``n`` samples of a source."""
-    return [inspect_sample(raw) for raw in islice(raw_samples(source, split, revision, token), n)]
+    return [inspect_sample(raw) for raw in islice(source_samples(source, split, revision, token), n)]
 
 
 def summary_line(reports: list[SampleReport]) -> str:

@@ -8,8 +8,9 @@ mapped to a canonical field of ``docs/hoho_format.md`` §1 by its shape, so ever
 - ``json`` / ``meta.json``: a JSON object of fields (``_images``: our per-field view counts);
 - ``FIELD.EXT`` (``K.npy``, ``wf_vertices.json``, ``order_id.txt``, ``colmap.zip``);
 - a bare ``FIELD`` for the COLMAP bytes (``colmap_binary``, ``colmap``);
-- per-view images ``FIELD.V.EXT``, ``FIELD_V.EXT``, ``FIELD-V.EXT`` where ``V`` is a view
-  index (``0``, ``00``) or one of the row's ``image_ids`` (ordered as ``image_ids``).
+- per-view members ``FIELD.V.EXT``, ``FIELD_V.EXT``, ``FIELD-V.EXT`` (images, or per-view
+  ``K``/``R``/``t``) where ``V`` is a view index (``0``, ``00``) or one of the row's
+  ``image_ids`` (ordered as ``image_ids``).
 
 Depth is brought to the canonical 16-bit millimetres whatever it came as: a 16-bit PNG, a
 float TIFF or an ``.npy`` array, in millimetres, centimetres or metres. The unit is guessed
@@ -38,6 +39,8 @@ IMAGE_FIELDS: tuple[str, ...] = ("gestalt", "ade", "depth")
 COLMAP_FIELDS: tuple[str, ...] = ("colmap_binary", "colmap")
 #: camera fields stored as float32 (as on the hub)
 FLOAT32_FIELDS: tuple[str, ...] = ("K", "R", "t")
+#: fields with one value per view, which may come as one member per view
+PER_VIEW_FIELDS: tuple[str, ...] = (*IMAGE_FIELDS, *FLOAT32_FIELDS, "pose_only_in_colmap")
 #: what a ``Scene`` needs besides one of ``COLMAP_FIELDS``
 REQUIRED_FIELDS: tuple[str, ...] = ("image_ids", *IMAGE_FIELDS, *FLOAT32_FIELDS)
 #: fields of the documented schema that a sample may have
@@ -139,7 +142,7 @@ def parse_member(suffix: str) -> Member:
     if len(stem) == 1:
         name, view = ALIASES.get(stem[0], stem[0]), None
         m = _VIEW_SUFFIX.match(stem[0])
-        if m and (ext in IMAGE_EXTS or ALIASES.get(m["name"], m["name"]) in IMAGE_FIELDS):
+        if m and (ext in IMAGE_EXTS or ALIASES.get(m["name"], m["name"]) in PER_VIEW_FIELDS):
             name, view = ALIASES.get(m["name"], m["name"]), m["view"]
         if name == "meta" and ext == "json":
             return Member(suffix, "__meta__", ext="json")

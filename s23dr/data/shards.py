@@ -93,18 +93,23 @@ def read_shard(path: str | os.PathLike) -> Iterator[dict]:
         yield from read_tar(f, where)
 
 
-def raw_samples(path: str | os.PathLike) -> Iterator[tuple[str, dict[str, Any], str | None]]:
-    """Undecoded samples of a local data file (parquet rows count as samples of columns)."""
-    where = os.fspath(path)
+def file_samples(fileobj: IO[bytes], where: str) -> Iterator[tuple[str, dict[str, Any], str | None]]:
+    """Undecoded samples of one open data file: tar members, or a parquet row's columns."""
     if is_parquet(where):
         import pyarrow.parquet as pq
 
-        for n, batch in enumerate(pq.ParquetFile(where).iter_batches(batch_size=PARQUET_BATCH)):
+        for n, batch in enumerate(pq.ParquetFile(fileobj).iter_batches(batch_size=PARQUET_BATCH)):
             for k, row in enumerate(batch.to_pylist()):
                 yield str(row.get("order_id", f"row{n * PARQUET_BATCH + k}")), row, None
         return
+    yield from tar_samples(fileobj, where)
+
+
+def raw_samples(path: str | os.PathLike) -> Iterator[tuple[str, dict[str, Any], str | None]]:
+    """Undecoded samples of a local data file (``file_samples``)."""
+    where = os.fspath(path)
     with open(where, "rb") as f:
-        yield from tar_samples(f, where)
+        yield from file_samples(f, where)
 
 
 def count_file(path: Path) -> int:

@@ -116,7 +116,7 @@ class TrainConfig:
     threshold: float = 0.5  # for validation accuracy / precision / recall
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     num_workers: int = 0
-    amp: bool = True  # bf16 autocast, used on CUDA only
+    amp: bool = True  # autocast on CUDA where the card supports it (train.amp_policy); never on the CPU
     seed: int = 0
 
 

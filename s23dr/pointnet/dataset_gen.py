@@ -4,9 +4,19 @@
     python -m s23dr.pointnet.dataset_gen edge --data shards/train --out patches/edge/train --workers 2
     python -m s23dr.pointnet.dataset_gen both --data synth:256:2025 --out patches   # -> patches/{vertex,edge}
 
-``--data`` is any local source of ``s23dr.data`` (tar shards), or ``synth:N[:VARIANT[:WxH]]``
-for ``N`` synthetic scenes generated on the fly (``--synth-shard-size`` scenes per virtual
-shard). Output: ``OUT/<input shard stem>.safetensors`` in the format ``train.py`` reads
+``--data`` is any source of ``s23dr.data`` (tar shards, or a hub id), restricted to
+``--split`` (``s23dr.data.list_shards(source, split)``), or ``synth:N[:VARIANT[:WxH]]`` for
+``N`` synthetic scenes generated on the fly (``--synth-shard-size`` scenes per virtual shard;
+no splits). ``--limit N`` reads the first ``N`` samples only.
+
+Many processes or machines share the work without overlap: ``--num-shards K --shard-index I``
+(default: ``WORLD_SIZE`` / ``RANK`` of torchrun, else 1 / 0) makes this process do every
+``K``-th input shard from the ``I``-th on (a hub dataset is split with
+``datasets.distributed.split_dataset_by_node``). Every process writes its own output shards
+into the same ``--out``; ``train.py`` reads all of them. ``summarize_folder(out)`` totals
+the per-shard statistics of all parts.
+
+Output: ``OUT/<input shard stem>.safetensors`` in the format ``train.py`` reads
 (vertex: ``points`` (P, N, 11), ``is_vertex``, ``offset`` (P, 3) patch frame, ``vertex_class``,
 ``n_valid``; edge: ``points`` (P, N, 6), ``label``, ``n_valid``) and a ``.json`` beside it with
 per-shard statistics. Shards whose output exists are skipped, so an interrupted run resumes.
@@ -47,6 +57,7 @@ import logging
 import multiprocessing as mp
 import os
 from dataclasses import asdict, dataclass, field
+from itertools import islice
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -97,7 +108,11 @@ _PIPELINES: dict[tuple, PointNetPipeline] = {}  # per process: one loaded Vertex
 
 
 def _pipeline(cfg: GenConfig) -> PointNetPipeline:
-    key = (cfg.vertex_weights, cfg.vertex_threshold, cfg.tta_rotations, cfg.merge_distance, cfg.vertex_patch,
+    from .weights import stem
+
+    header = stem(cfg.vertex_weights).with_suffix(".json")
+    version = header.stat().st_mtime_ns if header.exists() else None  # a VertexNet retrained in place is reloaded
+    key = (cfg.vertex_weights, version, cfg.vertex_threshold, cfg.tta_rotations, cfg.merge_distance, cfg.vertex_patch,
            cfg.multiview)
     if key not in _PIPELINES:
         _PIPELINES[key] = PointNetPipeline(PipelineConfig(
@@ -195,29 +210,63 @@ def _with_missed(verts: np.ndarray, pairs: np.ndarray, label: np.ndarray, gt, ra
 
 @dataclass(frozen=True)
 class InputShard:
-    """One unit of work: a tar shard, or a slice of synthetic scenes."""
+    """One unit of work: a tar shard, a slice of synthetic scenes, or one node's part of a hub dataset."""
 
     name: str
     path: str | None = None
     synth: tuple[int, int, str, tuple[int, int] | None] | None = None  # (first, count, variant, size)
+    hub: tuple[str, str | None, int, int] | None = None  # (repo id, split, part, parts)
+    limit: int | None = None  # read at most this many rows
 
 
-def input_shards(data: str, synth_shard_size: int = 16) -> list[InputShard]:
-    """Work units of ``--data`` (see the module docstring)."""
+def part_of(num_shards: int | None = None, shard_index: int | None = None) -> tuple[int, int]:
+    """(index, count) of this process's part: the arguments, else torchrun's ``RANK`` / ``WORLD_SIZE``, else (0, 1)."""
+    num = num_shards if num_shards is not None else int(os.environ.get("WORLD_SIZE", "1"))
+    index = shard_index if shard_index is not None else int(os.environ.get("RANK", "0"))
+    if not 0 <= index < num:
+        raise ValueError(f"shard index {index} is not in [0, {num})")
+    return index, num
+
+
+def input_shards(data: str, synth_shard_size: int = 16, split: str | None = None, limit: int | None = None,
+                 part: tuple[int, int] = (0, 1), hub_parts: int = 1) -> list[InputShard]:
+    """This part's work units of ``--data`` (see the module docstring): every ``part[1]``-th from ``part[0]`` on.
+
+    A hub dataset becomes ``hub_parts`` units per part (one per worker); ``limit`` caps the
+    samples of the whole source (for a hub dataset, of each part).
+    """
+    index, num = part
     if data.startswith("synth:"):
+        if split is not None:
+            raise ValueError(f"{data}: synthetic sources have no splits (drop --split, or make shards with "
+                             f"python -m s23dr.synth into folders named after the splits)")
         parts = data.split(":")
-        n = int(parts[1])
+        n = int(parts[1]) if limit is None else min(int(parts[1]), limit)
         variant = parts[2] if len(parts) > 2 and parts[2] else "2025"
         size = tuple(int(v) for v in parts[3].lower().split("x")) if len(parts) > 3 else None
-        return [InputShard(f"synth{variant}-{a:06d}", synth=(a, min(synth_shard_size, n - a), variant, size))
-                for a in range(0, n, synth_shard_size)]
-    from ..data import list_shards
+        units = [InputShard(f"synth{variant}-{a:06d}", synth=(a, min(synth_shard_size, n - a), variant, size))
+                 for a in range(0, n, synth_shard_size)]
+        return units[index::num]
+    from ..data import count, list_shards, resolve
 
-    shards = list_shards(data)
+    if resolve(data, split).kind == "hub":
+        return [InputShard(f"hub-{k:05d}-of-{num * hub_parts:05d}", hub=(data, split, k, num * hub_parts), limit=limit)
+                for k in range(index * hub_parts, (index + 1) * hub_parts)]
+    shards = list_shards(data, split)
     names = [Path(s).name.split(".")[0] for s in shards]
     if len(set(names)) != len(names):  # same stem in different folders
         names = [f"{Path(s).parent.name}-{n}" for s, n in zip(shards, names)]
-    return [InputShard(n, path=str(s)) for n, s in zip(names, shards)]
+    units = []
+    left = limit
+    for n, s in zip(names, shards):
+        if left is not None and left <= 0:
+            break
+        rows = None
+        if left is not None:  # tar headers only
+            rows = min(left, count(s))
+            left -= rows
+        units.append(InputShard(n, path=str(s), limit=rows))
+    return units[index::num]
 
 
 def _rows(shard: InputShard) -> Iterator[dict[str, Any]]:
@@ -227,10 +276,24 @@ def _rows(shard: InputShard) -> Iterator[dict[str, Any]]:
         first, count, variant, size = shard.synth
         for k in range(first, first + count):
             yield make_row(k, variant=variant, image_size=size)
+    elif shard.hub is not None:
+        from datasets.distributed import split_dataset_by_node
+
+        from ..data import load
+
+        repo, split, k, n = shard.hub
+        yield from islice(split_dataset_by_node(load(repo, split), rank=k, world_size=n), shard.limit)
     else:
         from ..data import read_shard
 
-        yield from read_shard(shard.path)
+        yield from islice(read_shard(shard.path), shard.limit)
+
+
+def source_rows(data: str, split: str | None = None, limit: int | None = None, synth_shard_size: int = 16
+                ) -> Iterator[dict[str, Any]]:
+    """The rows of ``data`` (any ``--data`` form, ``synth:`` included) in order, the first ``limit`` only."""
+    for shard in input_shards(data, synth_shard_size, split, limit):
+        yield from _rows(shard)
 
 
 def _outputs(out: Path, kinds: tuple[str, ...], name: str) -> dict[str, Path]:
@@ -269,9 +332,9 @@ def process_shard(shard: InputShard, kinds: tuple[str, ...], out: Path, cfg: Gen
         tensors = _concat(acc[k], k, cfg.n_points, VERTEX_CHANNELS if k == "vertex" else cfg.edge_patch.channels)
         tmp = p.with_name(p.name + ".part")
         save_file(tensors, str(tmp), metadata={"source": shard.name, "kind": k})
-        os.replace(tmp, p)
         info = {"shard": shard.name, "kind": k, "n_patches": len(tensors["points"]), "scenes": scene_stats}
-        p.with_suffix(".json").write_text(json.dumps(info, indent=1))
+        p.with_suffix(".json").write_text(json.dumps(info, indent=1))  # before the shard: a shard always has its JSON
+        os.replace(tmp, p)
     return {"shard": shard.name, "skipped": False, "scenes": scene_stats}
 
 
@@ -299,16 +362,18 @@ def _init_worker() -> None:
 
 
 def generate(data: str, out: str | os.PathLike, kinds: tuple[str, ...], cfg: GenConfig = GenConfig(),
-             workers: int = 1, synth_shard_size: int = 16, progress: bool = True) -> list[dict[str, Any]]:
-    """Patch shards for every input shard of ``data`` under ``out``; returns per-shard statistics."""
+             workers: int = 1, synth_shard_size: int = 16, progress: bool = True, *, split: str | None = None,
+             limit: int | None = None, part: tuple[int, int] = (0, 1)) -> list[dict[str, Any]]:
+    """Patch shards for this ``part`` of the input shards of ``data`` under ``out``; returns per-shard statistics."""
     from tqdm import tqdm
 
     out = Path(out)
-    shards = input_shards(data, synth_shard_size)
-    log.info("%d input shards from %s -> %s (%s)", len(shards), data, out, ", ".join(kinds))
+    shards = input_shards(data, synth_shard_size, split, limit, part, hub_parts=max(1, workers))
+    log.info("%d input shards from %s%s (part %d of %d) -> %s (%s)", len(shards), data,
+             f" split {split}" if split else "", part[0] + 1, part[1], out, ", ".join(kinds))
     jobs = [(s, kinds, out, cfg) for s in shards]
     results = []
-    bar = tqdm(total=len(jobs), desc="patch shards", unit="shard", disable=not progress)
+    bar = tqdm(total=len(jobs), desc=f"{'+'.join(kinds)} patch shards", unit="shard", disable=not progress)
     if workers <= 1:
         for j in jobs:
             results.append(_work(j))
@@ -332,6 +397,15 @@ def generate(data: str, out: str | os.PathLike, kinds: tuple[str, ...], cfg: Gen
     if summary:
         log.info("summary: %s", json.dumps(summary))
     return results
+
+
+def summarize_folder(out: str | os.PathLike) -> dict[str, float]:
+    """``summarize`` over every shard under ``out`` (all parts, whoever wrote them), plus the patch counts."""
+    infos = [json.loads(p.read_text()) for p in sorted(Path(out).rglob("*.json")) if p.with_suffix(".safetensors").exists()]
+    summary = summarize([{"scenes": i["scenes"]} for i in infos])
+    summary["n_shards"] = len(infos)
+    summary["n_patches"] = sum(i["n_patches"] for i in infos)
+    return summary
 
 
 def summarize(results: list[dict[str, Any]]) -> dict[str, float]:
@@ -359,7 +433,11 @@ def main(argv: list[str] | None = None) -> None:
     """Command line (see the module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("kind", choices=(*KINDS, "both"))
-    ap.add_argument("--data", required=True, help="local shard source or synth:N[:VARIANT[:WxH]]")
+    ap.add_argument("--data", required=True, help="shard source (folder, glob, hub id) or synth:N[:VARIANT[:WxH]]")
+    ap.add_argument("--split", help="only the shards of this split (s23dr.data.list_shards)")
+    ap.add_argument("--limit", type=int, help="the first N samples only")
+    ap.add_argument("--num-shards", type=int, help="processes sharing the input (default: $WORLD_SIZE, else 1)")
+    ap.add_argument("--shard-index", type=int, help="this process's part (default: $RANK, else 0)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--n-points", type=int, default=GenConfig.n_points)
@@ -387,7 +465,8 @@ def main(argv: list[str] | None = None) -> None:
                     multiview=MultiViewConfig() if a.multiview else None,
                     edge_patch=EdgePatchConfig(features=a.edge_features))
     kinds = KINDS if a.kind == "both" else (a.kind,)
-    generate(a.data, a.out, kinds, cfg, a.workers, a.synth_shard_size)
+    generate(a.data, a.out, kinds, cfg, a.workers, a.synth_shard_size, split=a.split, limit=a.limit,
+             part=part_of(a.num_shards, a.shard_index))
     log.info("config: %s", json.dumps(asdict(cfg), default=str))
 
 

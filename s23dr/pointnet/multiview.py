@@ -40,7 +40,7 @@ from scipy.spatial import cKDTree
 
 from ..colors import GESTALT, VERTEX_CLASSES
 from ..sample import Scene, View
-from .candidates import Candidates, blob_depths, colour_blobs, depth_scale
+from .candidates import Candidates, blob_depths, blob_stats, depth_scale
 from .merge import merge_vertices
 
 log = logging.getLogger(__name__)
@@ -99,7 +99,7 @@ def view_dots(view: View, xyz: np.ndarray, cfg: MultiViewConfig, depth: bool = T
     scale = depth_scale(view, xyz) if depth else 0.0
     uv, cls, dep = [], [], []
     for ci, name in enumerate(cfg.vertex_classes):
-        _lab, stats, cents = colour_blobs(view.gestalt, GESTALT[name])
+        stats, cents = blob_stats(view.gestalt, GESTALT[name])  # Stage 1's blobs, when it ran
         ok = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= cfg.min_blob_pixels) + 1
         uv.append(cents[ok] + 0.5)
         cls.append(np.full(len(ok), ci, np.int64))

@@ -45,7 +45,7 @@ from scipy.spatial.distance import cdist
 
 from ..colors import EDGE_CLASSES, GESTALT, GESTALT_EDGE_CLASSES
 from ..sample import Wireframe
-from .candidates import colour_mask
+from .candidates import GESTALT_COLOURS, colour_mask, gestalt_classes
 from .patches import SceneContext
 
 log = logging.getLogger(__name__)
@@ -106,11 +106,17 @@ def edge_labels(ctx: SceneContext, cfg: PairConfig) -> list[np.ndarray]:
     if key in ctx.cache:
         return ctx.cache[key]
     out = []
+    table = np.zeros(256, dtype=np.uint8)  # colour index (gestalt_classes) -> 1 + edge class index
+    for c, name in enumerate(cfg.edge_classes):  # a colour named twice keeps the higher index, as np.maximum did
+        table[GESTALT_COLOURS.index(tuple(GESTALT[name]))] = c + 1
     for view in ctx.scene.views:
         seg = view.gestalt
-        lab = np.zeros(seg.shape[:2], dtype=np.uint8)
-        for c, name in enumerate(cfg.edge_classes):
-            np.maximum(lab, colour_mask(seg, GESTALT[name]) & np.uint8(c + 1), out=lab)
+        if seg.dtype == np.uint8 and seg.ndim == 3 and seg.shape[2] == 3:
+            lab = cv2.LUT(gestalt_classes(seg), table)
+        else:
+            lab = np.zeros(seg.shape[:2], dtype=np.uint8)
+            for c, name in enumerate(cfg.edge_classes):
+                np.maximum(lab, colour_mask(seg, GESTALT[name]) & np.uint8(c + 1), out=lab)
         r = max(0, int(round(cfg.tolerance_px * seg.shape[1] / 1024.0)))
         if r > 0:
             lab = cv2.dilate(lab, np.ones((2 * r + 1, 2 * r + 1), np.uint8))  # max filter of the labels

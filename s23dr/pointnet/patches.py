@@ -316,19 +316,26 @@ def edge_patches(ctx: SceneContext, a: np.ndarray, b: np.ndarray, cfg: EdgePatch
     d = b_f - a_f
     length = np.linalg.norm(d, axis=1)
     u = d / np.maximum(length, 1e-9)[:, None]
-    reach = np.sqrt((length / 2 + cfg.extend) ** 2 + cfg.radius ** 2)
-    balls = ctx.tree.query_ball_point(mid, r=reach, return_sorted=True)
-    rows = []
-    for q in range(p):
-        cand = np.asarray(balls[q], dtype=np.int64)
-        if len(cand) == 0:
-            rows.append(cand)
-            continue
-        rel = ctx.xyz_f[cand] - mid[q]
-        s = rel @ u[q]
-        perp = np.linalg.norm(rel - s[:, None] * u[q], axis=1)
-        inside = (np.abs(s) <= length[q] / 2 + cfg.extend) & (perp <= cfg.radius)
-        rows.append(cand[inside])
+    # candidates: balls of radius sqrt(2) r every 2 r along each axis cover its cylinder (a point
+    # within r of the axis is within r, along it, of a centre); one query for all proposals, then
+    # the (proposal, point) pairs made unique: each proposal's points sorted, as before
+    half = length / 2 + cfg.extend
+    n_c = np.maximum(np.ceil(half / cfg.radius), 1).astype(np.int64)
+    c_owner = np.repeat(np.arange(p), n_c)
+    k = np.arange(len(c_owner)) - np.repeat(np.cumsum(n_c) - n_c, n_c)
+    t = -half[c_owner] + cfg.radius * (2 * k + 1)
+    centres = mid[c_owner] + t[:, None] * u[c_owner]
+    balls = ctx.tree.query_ball_point(centres, r=cfg.radius * np.sqrt(2.0) * (1 + 1e-9) + 1e-12)
+    counts = np.array([len(b) for b in balls], dtype=np.int64)
+    flat = np.fromiter((i for b in balls for i in b), dtype=np.int64, count=int(counts.sum()))
+    key = np.unique(np.repeat(c_owner, counts) * len(ctx.xyz_f) + flat)
+    owner, cand = key // len(ctx.xyz_f), key % len(ctx.xyz_f)
+    rel = ctx.xyz_f[cand] - mid[owner]
+    uo = u[owner]
+    s = (rel * uo).sum(axis=1)
+    perp = np.linalg.norm(rel - s[:, None] * uo, axis=1)
+    inside = (np.abs(s) <= length[owner] / 2 + cfg.extend) & (perp <= cfg.radius)
+    rows = np.split(cand[inside], np.cumsum(np.bincount(owner[inside], minlength=p))[:-1])
     idx, n_valid = _gather(rows, n, rng)
     safe = np.maximum(idx, 0)
     rel = (ctx.xyz_f[safe] - mid[:, None, :]).astype(np.float32)

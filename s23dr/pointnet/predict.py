@@ -34,12 +34,19 @@ merges, proposes pairs and runs EdgeNet once per distinct kept-vertex set (cache
 scored scene), so threshold sweeps re-threshold edges for free. ``predict`` is
 ``assemble(score(scene), cfg.vertex_threshold, cfg.edge_threshold)``. Without the edge
 classifier the edge threshold is ``noclass_min_score`` on the proposals' Gestalt score.
+
+Speed (issue 13, docs/RESULTS.md): all test-time turns of all candidates go through the
+VertexNet in one forward, all proposals through the EdgeNet in one; both run channels-last with
+their BatchNorms folded (``ChannelsLast``), on ``cfg.threads`` torch threads.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -52,6 +59,10 @@ from .merge import merge_vertices
 from .multiview import MultiViewConfig, dot_candidates, triangulate
 from .pairs import PairConfig, Proposals, collinear_redundant, propose_pairs
 from .patches import EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches
+
+if TYPE_CHECKING:  # torch is imported on first use only
+    import torch
+    from torch import Tensor, nn
 
 log = logging.getLogger(__name__)
 
@@ -85,13 +96,149 @@ class PipelineConfig:
     #: edges survive (a cloud too sparse for Stage 1) gets this method's wireframe; None = off
     fallback: str | None = None
     fallback_min_edges: int = 2
-    batch_size: int = 256
+    batch_size: int = 1024  # patches per forward (all turns of ~250 candidates: one forward)
+    #: run the nets channels-last with their BatchNorms folded (``ChannelsLast``): the same
+    #: outputs within float rounding (checked against the net when built), ~2x faster on a CPU
+    fast_forward: bool = True
+    #: torch CPU threads for the nets' forwards (restored after), None = leave torch's setting.
+    #: These layers are small: on the 2-core dev machine 1 thread was several times faster
+    #: than 2 under load and no slower idle (benchmarks/profile_entry.py --threads, docs/RESULTS.md)
+    threads: int | None = 1
     device: str | None = None  # None: cuda when available
     seed: int = 0
     candidates: CandidateConfig = RECOMMENDED  # the paper's Stage 1 plus the depth fallback
     vertex_patch: VertexPatchConfig = field(default_factory=VertexPatchConfig)
     edge_patch: EdgePatchConfig = field(default_factory=EdgePatchConfig)
     pairs: PairConfig = field(default_factory=PairConfig)
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int | None) -> Iterator[None]:
+    """torch runs on ``n`` CPU threads inside (unchanged for None or when already ``n``)."""
+    import torch
+
+    before = torch.get_num_threads()
+    if n is None or n == before:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def tta_rotation_matrices(n: int) -> np.ndarray:
+    """(n, 3, 3) float32 turns by ``2 pi k / n`` about +z, k = 0 .. n-1 (the test-time rotations)."""
+    a = 2 * np.pi * np.arange(n) / n
+    c, s = np.cos(a), np.sin(a)
+    rot = np.zeros((n, 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+    return rot.astype(np.float32)
+
+
+class ChannelsLast:
+    """Eval-mode forward of a ``VertexNet`` / ``EdgeNet`` on channels-last patches (P, N, C).
+
+    The nets take (P, C, N) and every point-wise layer transposes to (P, N, C) and back; here
+    the points stay (P, N, C), each point-wise layer and the BatchNorm after it are one folded
+    ``addmm``, and the masked means are one ``bmm``. The pooled (P, C) part runs the net's own
+    modules. Built from a net in eval mode whose layers are as ``models.py`` builds them; the
+    first call compares it with the net on random patches and, if they differ by more than
+    float rounding (or the net is in training mode), it calls the net instead and logs why.
+    """
+
+    def __init__(self, net: nn.Module) -> None:
+        from .models import EdgeNet, VertexNet
+
+        self.net = net
+        self.kind = "vertex" if isinstance(net, VertexNet) else "edge" if isinstance(net, EdgeNet) else None
+        self.layers: list[tuple] = []
+        try:  # the weights are read now: build it again after changing them
+            self.layers = [self._fold(seq) for seq in net.convs] if self.kind else []
+        except (TypeError, ValueError, AttributeError) as exc:  # a layer layout this class does not know
+            log.warning("ChannelsLast does not fit this net (%r); using its own forward", exc)
+            self.kind = None
+        self.checked: bool | None = None
+
+    @staticmethod
+    def _fold(seq: nn.Sequential) -> tuple[Tensor, Tensor, nn.Module]:
+        """(weight (out, in), bias (out,), activation) of a PointConv + BatchNorm1d (eval) + activation."""
+        import torch
+
+        conv, bn, act = seq
+        with torch.no_grad():
+            s = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            w = (conv.weight[..., 0] * s[:, None]).t().contiguous()  # (in, out) for addmm
+            b = ((conv.bias - bn.running_mean) * s + bn.bias).contiguous()
+        return w, b, act
+
+    def _convs(self, x: Tensor) -> Tensor:
+        """The point-wise layers on (P, N, C)."""
+        import torch
+
+        p, n, _ = x.shape
+        for i, (w, b, act) in enumerate(self.layers):
+            y = act(torch.addmm(b, x.reshape(p * n, -1), w).view(p, n, -1))
+            x = y + x if (self.kind == "vertex" and i == self.net.conf.residual_conv) else y
+        return x
+
+    def _outputs(self, x: Tensor, mask: Tensor | None) -> tuple[Tensor, ...]:
+        """Outputs of the net for channels-last ``x`` (P, N, C), mask (P, N) (no checks)."""
+        import torch
+        from torch.nn import functional as F
+
+        from .models import EdgeOutput, VertexOutput, _clean_mask
+
+        mask = _clean_mask(mask)
+        x = self._convs(x)
+        neg = ~mask.unsqueeze(2)
+        if self.kind == "edge":
+            return EdgeOutput(logit=self.net.mlp(x.masked_fill(neg, float("-inf")).amax(dim=1)).squeeze(-1))
+        net = self.net
+        w = mask.to(x.dtype)
+        w = (w / w.sum(dim=1, keepdim=True).clamp_min(1.0)).unsqueeze(1)  # (P, 1, N)
+        fc = net.attention.fc  # PointConv, ReLU, PointConv, Sigmoid on (P, C, 1): Linear on (P, C)
+        alpha = fc[3](F.linear(fc[1](F.linear(torch.bmm(w, x).squeeze(1), fc[0].weight[..., 0], fc[0].bias)),
+                               fc[2].weight[..., 0], fc[2].bias))
+        x = x * alpha.unsqueeze(1)
+        mw = net.conf.max_weight
+        g = mw * x.masked_fill(neg, float("-inf")).amax(dim=1) + (1.0 - mw) * torch.bmm(w, x).squeeze(1)
+        for i, layer in enumerate(net.shared):
+            g = layer(g) + g if i == net.conf.residual_shared else layer(g)
+        return VertexOutput(offset=net.position_head(g), score=net.score_head(g).squeeze(-1),
+                            logit=net.class_head(g).squeeze(-1))
+
+    def _check(self, device: torch.device) -> bool:
+        """Whether this forward matches the net's on random patches (some padded), in eval mode."""
+        import torch
+
+        if self.kind is None or self.net.training:
+            log.info("ChannelsLast: %s, using the net's own forward",
+                     "unknown net" if self.kind is None else "net in training mode")
+            return False
+        gen = torch.Generator().manual_seed(0)
+        c, n = self.net.conf.in_channels, 32
+        x = torch.randn(6, n, c, generator=gen).to(device)
+        mask = (torch.arange(n)[None, :] < torch.tensor([n, 1, 5, n, 17, 31])[:, None]).to(device)
+        try:
+            mine = self._outputs(x, mask)
+            ref = self.net(x.transpose(1, 2).contiguous(), mask)
+        except Exception as exc:  # a layer layout this class does not know
+            log.warning("ChannelsLast does not fit this %s net (%r); using its own forward", self.kind, exc)
+            return False
+        ok = all(torch.allclose(a, b, rtol=1e-4, atol=1e-4) for a, b in zip(mine, ref))
+        if not ok:
+            log.warning("ChannelsLast differs from the %s net's forward; using its own forward", self.kind)
+        return ok
+
+    def __call__(self, x: Tensor, mask: Tensor | None) -> tuple[Tensor, ...]:
+        """The net's outputs for channels-last patches ``x`` (P, N, C) and real-point ``mask`` (P, N)."""
+        if self.checked is None:
+            self.checked = self._check(x.device)
+        if not self.checked or self.net.training:
+            return self.net(x.transpose(1, 2).contiguous(), mask)
+        return self._outputs(x, mask)
 
 
 class PointNetPipeline:
@@ -103,6 +250,7 @@ class PointNetPipeline:
         self._vertex_net = None
         self._edge_net = None
         self._fallback = None
+        self._fast: dict[int, tuple] = {}
         self.last_metrics: dict[str, float] = {}
 
     # ------------------------------------------------------------------ models
@@ -136,17 +284,32 @@ class PointNetPipeline:
             self._edge_net = self._load(self.cfg.edge_weights)
         return self._edge_net
 
+    def _forward(self, net):
+        """``net``'s channels-last forward (``ChannelsLast``), built once per net."""
+        key = id(net)
+        if self._fast.get(key, (None,))[0] is not net:
+            self._fast[key] = (net, ChannelsLast(net) if self.cfg.fast_forward else None)
+        return self._fast[key][1]
+
     def _run(self, net, points: np.ndarray, n_valid: np.ndarray):
-        """Batched no-grad forward of (P, N, C) patches -> list of per-batch outputs on the CPU."""
+        """Batched no-grad forward of (P, N, C) patches -> list of outputs (numpy, on the CPU).
+
+        At most ``batch_size`` patches go through the net at once; with ``fast_forward`` the
+        patches stay channels-last (``ChannelsLast``), else they are transposed for ``net``.
+        """
         import torch
 
         outs = []
         mask_all = np.arange(points.shape[1])[None, :] < np.maximum(n_valid, 1)[:, None]
-        with torch.no_grad():
+        fast = self._forward(net)
+        with torch.inference_mode(), _torch_threads(self.cfg.threads if self.device.type == "cpu" else None):
             for s in range(0, len(points), self.cfg.batch_size):
-                x = torch.from_numpy(np.ascontiguousarray(points[s : s + self.cfg.batch_size].transpose(0, 2, 1)))
-                m = torch.from_numpy(mask_all[s : s + self.cfg.batch_size])
-                out = net(x.to(self.device), m.to(self.device))
+                chunk = np.ascontiguousarray(points[s : s + self.cfg.batch_size], dtype=np.float32)
+                m = torch.from_numpy(mask_all[s : s + self.cfg.batch_size]).to(self.device)
+                if fast is not None:
+                    out = fast(torch.from_numpy(chunk).to(self.device), m)
+                else:
+                    out = net(torch.from_numpy(np.ascontiguousarray(chunk.transpose(0, 2, 1))).to(self.device), m)
                 outs.append([t.float().cpu().numpy() for t in out])
         return [np.concatenate([o[k] for o in outs]) for k in range(len(outs[0]))] if outs else []
 
@@ -173,18 +336,19 @@ class PointNetPipeline:
         return xyz, 1.0 / (1.0 + np.exp(-logit))
 
     def vertex_outputs(self, net, patches) -> tuple[np.ndarray, np.ndarray]:
-        """VertexNet offsets (K, 3) and logits (K,), averaged over ``tta_rotations`` turns about +z."""
+        """VertexNet offsets (K, 3) and logits (K,), averaged over ``tta_rotations`` turns about +z.
+
+        All turns of all patches go through the net together (one forward up to ``batch_size``).
+        """
         n = max(1, int(self.cfg.tta_rotations))
-        offsets, logits = [], []
-        for k in range(n):
-            c, s = np.cos(2 * np.pi * k / n), np.sin(2 * np.pi * k / n)
-            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=np.float32)
-            points = patches.points.copy()
-            points[..., :3] = points[..., :3] @ rot.T
-            offset, _score, logit = self._run(net, points, patches.n_valid)
-            offsets.append(offset @ rot)  # back to the patch frame
-            logits.append(logit)
-        return np.mean(offsets, axis=0), np.mean(logits, axis=0)
+        k = len(patches.points)
+        rots = tta_rotation_matrices(n)  # (n, 3, 3)
+        points = np.repeat(patches.points[None], n, axis=0)  # (n, K, N, C)
+        points[..., :3] = np.einsum("rkpj,rij->rkpi", patches.points[None, ..., :3], rots)
+        offset, _score, logit = self._run(net, points.reshape(n * k, *patches.points.shape[1:]),
+                                          np.tile(patches.n_valid, n))
+        offset = np.einsum("rki,rij->rkj", offset.reshape(n, k, 3), rots)  # back to the patch frame
+        return offset.mean(axis=0), logit.reshape(n, k).mean(axis=0)
 
     def edge_probabilities(self, ctx: SceneContext, vertices: np.ndarray, props: Proposals,
                            rng: np.random.Generator) -> np.ndarray:
@@ -309,9 +473,11 @@ def _full() -> PointNetPipeline:
 TUNED_PATH = Path(__file__).resolve().parents[2] / "weights" / "pointnet_tuned.json"
 
 
-def load_thresholds(path: str | Path = TUNED_PATH) -> dict[str, float]:
-    """``vertex_threshold`` and ``edge_threshold`` from a ``--save-thresholds`` JSON."""
-    path = Path(path)
+def load_thresholds(path: str | Path | None = None) -> dict[str, float]:
+    """``vertex_threshold`` and ``edge_threshold`` from a ``--save-thresholds`` JSON (default: the weights folder's)."""
+    from ..methods import weights_dir
+
+    path = Path(path) if path is not None else weights_dir() / TUNED_PATH.name
     if not path.is_file():
         raise FileNotFoundError(f"{path} is missing: make it with `python -m s23dr.evaluate --data DIR --sweep "
                                 f"--sweep-method pointnet-mv --hold joint --save-thresholds {path}` "

@@ -1,6 +1,8 @@
 """Train ``VertexNet`` or ``EdgeNet`` on patch shards, on one device or many (torchrun + DDP).
 
-Data: a folder of ``*.safetensors`` shards written by ``patches.py``. Vertex shards hold
+Data: a folder of ``*.safetensors`` shards written by ``dataset_gen.py`` (all files under it,
+recursively: the parts several processes wrote are one set), memory-mapped and read a batch
+at a time (``patch_store.py``), so memory stays flat however large the set. Vertex shards hold
 ``points`` (P, N, 11) float32, ``is_vertex`` (P,) and ``offset`` (P, 3); edge shards hold
 ``points`` (P, N, 6) (10 with ``--edge-features xyz_rgb_gestalt``) and ``label`` (P,).
 Optional in both: ``n_valid`` (P,) int, the number of real points at the front of each patch
@@ -11,6 +13,12 @@ Outputs under ``--out``: ``checkpoints/last.{safetensors,json}`` + ``last_optim.
 epoch (``--resume`` continues from them), ``checkpoints/best.*`` (lowest val loss),
 ``history.json`` + ``curves.png``, and ``KIND.{safetensors,json}`` (the best model, loadable by
 ``weights.load_model``).
+
+On CUDA, training runs under autocast where the card supports it (``amp_policy``: bfloat16 on
+Ampere and newer, float16 with a gradient scaler on Volta / Turing such as the T4, none on
+older cards and on the CPU), copies batches from pinned memory without blocking, and starts
+DataLoader workers with ``spawn`` (``worker_start_method``: a forked child of a process that
+initialised CUDA cannot use it).
 
     python -m s23dr.pointnet.train vertex --data patches/vertex/train --val patches/vertex/val \\
         --config cpu --out runs/vertex_cpu
@@ -28,7 +36,9 @@ import os
 import shutil
 import sys
 import time
-from contextlib import nullcontext
+from collections.abc import Mapping
+from contextlib import AbstractContextManager, nullcontext
+from datetime import timedelta
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -43,6 +53,7 @@ from tqdm import tqdm
 from .config import AUGMENTATIONS, CONFIGS, EDGE_FEATURES, AugmentConfig, Preset, TrainConfig, from_dict, get_preset, to_dict
 from .losses import edge_loss, vertex_loss
 from .models import build_model
+from .patch_store import PatchStore, open_store
 from .weights import jsonable, load_header, save_model
 
 log = logging.getLogger("s23dr.pointnet.train")
@@ -60,8 +71,17 @@ def shard_files(folder: str | os.PathLike) -> list[Path]:
     return sorted(Path(folder).rglob("*.safetensors"))
 
 
+def open_shards(folder: str | os.PathLike, kind: str) -> PatchStore:
+    """All shards of ``folder`` memory-mapped as one table (``load_shards`` without reading them into memory)."""
+    store = open_store(folder, REQUIRED[kind], OPTIONAL)
+    shape = store.row_shapes["points"]
+    log.info("mapped %d %s patches (N=%d, C=%d, %.1f MB) from %d shards in %s",
+             len(store), kind, shape[0], shape[1], store.nbytes() / 1e6, len(store.files), folder)
+    return store
+
+
 def load_shards(folder: str | os.PathLike, kind: str) -> dict[str, Tensor]:
-    """All shards of ``folder`` concatenated in memory (one preallocated tensor per key)."""
+    """All shards of ``folder`` concatenated in memory (one preallocated tensor per key; ``open_shards`` maps them instead)."""
     files = shard_files(folder)
     if not files:
         raise FileNotFoundError(f"no *.safetensors shards under {folder}")
@@ -165,7 +185,7 @@ def augment_batch(
 
 
 class PatchDataset(Dataset):
-    """Patches of one kind held in memory; ``ds[i]`` is one patch, ``ds[list_or_tensor]`` a batch.
+    """Patches of one kind (memory-mapped shards, or tensors); ``ds[i]`` is one patch, ``ds[list_or_tensor]`` a batch.
 
     Each item: ``points`` (n, C) float32, ``mask`` (n,) bool (real, distinct points), and
     ``is_vertex`` + ``offset`` (vertex) or ``label`` (edge). Training sets resample points and
@@ -174,7 +194,7 @@ class PatchDataset(Dataset):
 
     def __init__(
         self,
-        data: str | os.PathLike | dict[str, Tensor],
+        data: str | os.PathLike | Mapping[str, Tensor] | PatchStore,
         kind: str,
         n_points: int | None = None,
         augment: AugmentConfig = AugmentConfig(),
@@ -182,11 +202,11 @@ class PatchDataset(Dataset):
         rows: Tensor | None = None,
     ) -> None:
         self.kind = kind
-        self.tensors = data if isinstance(data, dict) else load_shards(data, kind)
+        self.tensors = data if isinstance(data, Mapping) else open_shards(data, kind)
         self.n_points = n_points or self.tensors["points"].shape[1]
         self.augment = augment
         self.train = train
-        self.rows = rows if rows is not None else torch.arange(len(self.tensors["points"]))
+        self.rows = rows if rows is not None else torch.arange(self.tensors["points"].shape[0])
 
     @property
     def channels(self) -> int:
@@ -272,6 +292,7 @@ class Dist:
     rank: int = 0
     world: int = 1
     device: torch.device = torch.device("cpu")
+    owns_group: bool = False  # this call initialised the process group (and tears it down)
 
     @property
     def main(self) -> bool:
@@ -279,8 +300,8 @@ class Dist:
         return self.rank == 0
 
 
-def setup_distributed(device: str | None = None) -> Dist:
-    """Init the process group under torchrun (nccl on CUDA, gloo on CPU); pick the device."""
+def setup_distributed(device: str | None = None, timeout: timedelta | None = None) -> Dist:
+    """Init the process group under torchrun (nccl on CUDA, gloo on CPU) unless one is up; pick the device."""
     want = device or ("cuda" if torch.cuda.is_available() else "cpu")
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
@@ -291,9 +312,10 @@ def setup_distributed(device: str | None = None) -> Dist:
         dev = torch.device("cuda", local)
     else:
         dev = torch.device("cpu")
-    if not dist.is_initialized():
-        dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")
-    return Dist(dist.get_rank(), dist.get_world_size(), dev)
+    owns = not dist.is_initialized()
+    if owns:
+        dist.init_process_group("nccl" if dev.type == "cuda" else "gloo", **({"timeout": timeout} if timeout else {}))
+    return Dist(dist.get_rank(), dist.get_world_size(), dev, owns)
 
 
 def all_sum(x: Tensor, d: Dist) -> Tensor:
@@ -328,6 +350,48 @@ def epoch_batches(n: int, batch: int, epoch: int, seed: int, d: Dist, pool: Tens
     per_rank = n // d.world
     mine = perm[d.rank * per_rank:(d.rank + 1) * per_rank]
     return [mine[i:i + batch] for i in range(0, per_rank - batch + 1, batch)]  # drop_last: BN needs B > 1
+
+
+# ----------------------------------------------------------------------------- device policy
+
+
+@dataclasses.dataclass(frozen=True)
+class AmpPolicy:
+    """Mixed precision of one device: autocast ``dtype`` (None: full float32) and whether a grad scaler is needed."""
+
+    device_type: str = "cpu"
+    dtype: torch.dtype | None = None
+    scaler: bool = False
+
+    def autocast(self) -> AbstractContextManager:
+        """The autocast context of this policy (a no-op without a dtype)."""
+        return torch.autocast(self.device_type, dtype=self.dtype) if self.dtype is not None else nullcontext()
+
+    def grad_scaler(self) -> torch.amp.GradScaler:
+        """A gradient scaler, enabled only where float16 needs one."""
+        return torch.amp.GradScaler(self.device_type, enabled=self.scaler)
+
+
+def amp_policy(device: torch.device | str, enabled: bool = True) -> AmpPolicy:
+    """bfloat16 on CUDA cards of compute capability 8.0+ (Ampere on), float16 + grad scaler on 7.x
+    (Volta, Turing: the T4), float32 on older cards, on the CPU and when not ``enabled``."""
+    device = torch.device(device)
+    if not enabled or device.type != "cuda":
+        return AmpPolicy(device.type)
+    major, _minor = torch.cuda.get_device_capability(device)
+    if major >= 8:
+        return AmpPolicy("cuda", torch.bfloat16)
+    if major == 7:
+        return AmpPolicy("cuda", torch.float16, scaler=True)
+    return AmpPolicy("cuda")
+
+
+def worker_start_method(device: torch.device | str) -> str | None:
+    """Start method of DataLoader / pool workers: ``spawn`` once CUDA is (or will be) used in this
+    process, since a forked child cannot use its parent's CUDA context; else the platform default."""
+    if torch.device(device).type == "cuda" or torch.cuda.is_initialized():
+        return "spawn"
+    return None
 
 
 # ----------------------------------------------------------------------------- training
@@ -370,8 +434,8 @@ def compute_loss(kind: str, model: nn.Module, batch: dict[str, Tensor], conf: Tr
 
 
 def to_device(batch: dict[str, Tensor], device: torch.device) -> dict[str, Tensor]:
-    """Move a batch dict to ``device``."""
-    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+    """Move a batch dict to ``device`` (asynchronous from pinned memory on CUDA)."""
+    return {k: v.to(device, non_blocking=device.type == "cuda") for k, v in batch.items()}
 
 
 @torch.no_grad()
@@ -381,10 +445,10 @@ def evaluate(kind: str, model: nn.Module, ds: PatchDataset, conf: TrainConfig, d
     rows = torch.arange(len(ds))[d.rank::d.world]
     keys = ["n", "loss", "tp", "fp", "fn", "tn", "n_pos", "err", "err_zero", "score_err"]
     acc = dict.fromkeys(keys, 0.0)
-    amp = torch.autocast("cuda", dtype=torch.bfloat16) if conf.amp and d.device.type == "cuda" else nullcontext()
+    amp = amp_policy(d.device, conf.amp)
     for i in range(0, len(rows), conf.batch_size):
         batch = to_device(ds[rows[i:i + conf.batch_size]], d.device)
-        with amp:
+        with amp.autocast():
             losses, out = compute_loss(kind, model, batch, conf)
         y = (batch["is_vertex"] if kind == "vertex" else batch["label"]) > 0.5
         p = torch.sigmoid(out.logit.float()) >= conf.threshold
@@ -450,10 +514,14 @@ def plot_history(history: list[dict[str, float]], path: str | os.PathLike, kind:
     plt.close(fig)
 
 
-def _save_checkpoint(ckpt: Path, model: nn.Module, opt: torch.optim.Optimizer, sched: Any, meta: dict[str, Any]) -> None:
+def _save_checkpoint(ckpt: Path, model: nn.Module, opt: torch.optim.Optimizer, sched: Any, meta: dict[str, Any],
+                     scaler: torch.amp.GradScaler | None = None) -> None:
     """Optimizer state (torch.save, tensors + plain types only) then weights + JSON (the JSON marks it complete)."""
     tmp = ckpt / "last_optim.pt.tmp"
-    torch.save({"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": meta["epoch"]}, tmp)
+    state = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": meta["epoch"]}
+    if scaler is not None and scaler.is_enabled():
+        state["scaler"] = scaler.state_dict()
+    torch.save(state, tmp)
     os.replace(tmp, ckpt / "last_optim.pt")
     save_model(model, ckpt / "last", meta)
 
@@ -520,21 +588,25 @@ def train(
     model = build_model(kind, mconf).to(d.device)
     opt = make_optimizer(model, tconf)
     sched = make_schedule(opt, tconf, steps)
+    amp = amp_policy(d.device, tconf.amp)
+    scaler = amp.grad_scaler()
     if resume_from is not None:
         model.load_state_dict(load_file(str(ckpt / "last.safetensors")))
         state = torch.load(ckpt / "last_optim.pt", map_location=d.device, weights_only=True)
         if state["epoch"] == start_epoch:
             opt.load_state_dict(state["optimizer"])
             sched.load_state_dict(state["scheduler"])
+            if "scaler" in state and scaler.is_enabled():
+                scaler.load_state_dict(state["scaler"])
         else:
             log.warning("optimizer state is from epoch %s, weights from %s: fresh optimizer", state["epoch"], start_epoch)
         log.info("resumed %s at epoch %d from %s", kind, start_epoch, ckpt)
     net = nn.parallel.DistributedDataParallel(model, device_ids=[d.device.index] if d.device.type == "cuda" else None) \
         if d.world > 1 else model
     n_params = sum(p.numel() for p in model.parameters())
-    log.info("%s net: %d parameters, %d train / %d val patches, %d steps/epoch of %d x %d ranks on %s",
-             kind, n_params, len(train_ds), len(val_ds), steps, batch, d.world, d.device)
-    amp = torch.autocast("cuda", dtype=torch.bfloat16) if tconf.amp and d.device.type == "cuda" else nullcontext()
+    log.info("%s net: %d parameters, %d train / %d val patches, %d steps/epoch of %d x %d ranks on %s (autocast %s%s)",
+             kind, n_params, len(train_ds), len(val_ds), steps, batch, d.world, d.device,
+             str(amp.dtype).replace("torch.", "") if amp.dtype else "off", ", grad scaler" if amp.scaler else "")
     if d.main:
         ckpt.mkdir(parents=True, exist_ok=True)
 
@@ -543,19 +615,22 @@ def train(
         net.train()
         loader = DataLoader(train_ds, batch_size=None, sampler=epoch_batches(
             len(train_ds), batch, epoch, tconf.seed, d, None if labels is None else balanced_pool(labels, epoch, tconf.seed)),
-                            num_workers=tconf.num_workers, pin_memory=d.device.type == "cuda")
+                            num_workers=tconf.num_workers, pin_memory=d.device.type == "cuda",
+                            multiprocessing_context=worker_start_method(d.device) if tconf.num_workers else None)
         sums: dict[str, Tensor] = {}
         bar = tqdm(loader, desc=f"{kind} {epoch}/{tconf.epochs}", disable=not d.main, leave=False, dynamic_ncols=True,
                    mininterval=0.5 if sys.stderr.isatty() else 60.0)  # sparse updates in log files
         for i, b in enumerate(bar):
             b = to_device(b, d.device)
-            with amp:
+            with amp.autocast():
                 losses, _ = compute_loss(kind, net, b, tconf)
             opt.zero_grad(set_to_none=True)
-            losses["loss"].backward()
+            scaler.scale(losses["loss"]).backward()
             if tconf.grad_clip > 0:
+                scaler.unscale_(opt)
                 nn.utils.clip_grad_norm_(model.parameters(), tconf.grad_clip)
-            opt.step()
+            scaler.step(opt)  # skipped (and the scale lowered) on inf / NaN gradients under float16
+            scaler.update()
             sched.step()
             for k, v in losses.items():
                 sums[k] = sums.get(k, 0.0) + v.detach().float()
@@ -577,7 +652,7 @@ def train(
             meta = {"epoch": epoch, "step": int(sched.last_epoch), "preset": to_dict(preset), "history": history,
                     "best_val_loss": best[0], "best_epoch": best[1], "data": str(data), "val": str(val) if val else None,
                     "world_size": d.world, "n_params": n_params}
-            _save_checkpoint(ckpt, model, opt, sched, meta)
+            _save_checkpoint(ckpt, model, opt, sched, meta, scaler)
             if best[1] == epoch:
                 save_model(model, ckpt / "best", meta)
             (out / "history.json").write_text(json.dumps(jsonable(history), indent=1))
@@ -593,7 +668,8 @@ def train(
         log.info("wrote %s.{safetensors,json} (from %s)", final, src.name)
     if d.world > 1:
         dist.barrier()
-        dist.destroy_process_group()
+        if d.owns_group:
+            dist.destroy_process_group()
     return final
 
 

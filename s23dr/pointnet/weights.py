@@ -1,7 +1,8 @@
 """Models on disk as ``NAME.safetensors`` (tensors) + ``NAME.json`` (kind, config, metadata).
 
 Loading reads only safetensors and JSON, so it never runs pickle. A bare name such as
-``vertex_cpu`` is looked up in the repository's ``weights/`` folder.
+``vertex_net`` is looked up in the working folder, then in ``s23dr.methods.weights_dir()``
+(the repository's ``weights/`` unless ``--weights DIR`` chose another).
 """
 from __future__ import annotations
 
@@ -16,22 +17,24 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from ..methods import weights_dir
 from .config import from_dict, to_dict
 from .models import CONFIG_CLASSES, build_model, model_kind
 
 log = logging.getLogger(__name__)
 
 FORMAT = "s23dr-pointnet/1"
-WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
+WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"  # the shipped weights
 
 
 def stem(path_or_name: str | os.PathLike) -> Path:
-    """Path without suffix: ``a/b.safetensors``, ``a/b.json``, ``a/b`` -> ``a/b``; bare names -> ``weights/NAME``."""
+    """Path without suffix: ``a/b.safetensors``, ``a/b.json``, ``a/b`` -> ``a/b``; bare names -> ``weights_dir()/NAME``."""
     p = Path(path_or_name)
     if p.suffix in (".safetensors", ".json"):
         p = p.with_suffix("")
-    if not p.with_suffix(".json").exists() and p.parent == Path(".") and (WEIGHTS_DIR / p.name).with_suffix(".json").exists():
-        p = WEIGHTS_DIR / p.name
+    folder = weights_dir()
+    if not p.with_suffix(".json").exists() and p.parent == Path(".") and (folder / p.name).with_suffix(".json").exists():
+        p = folder / p.name
     return p
 
 

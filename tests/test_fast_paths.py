@@ -1,0 +1,239 @@
+"""The speed paths of issue 13 give what the plain code gave: cv2 PNG decode, bulk COLMAP
+access, cached Gestalt class images, channels-last nets, one batched forward for all turns."""
+from __future__ import annotations
+
+import gc
+import io
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from s23dr import sample
+from s23dr.colors import GESTALT, VERTEX_CLASSES
+from s23dr.pointnet import candidates as cand
+from s23dr.pointnet.config import CONFIGS
+from s23dr.pointnet.models import EdgeNet, VertexNet
+from s23dr.pointnet.pairs import PairConfig, edge_labels
+from s23dr.pointnet.patches import Patches, SceneContext
+from s23dr.pointnet.predict import ChannelsLast, PointNetPipeline, PipelineConfig, tta_rotation_matrices
+from s23dr.sample import Scene
+
+torch.set_num_threads(1)
+
+
+def _png(arr: np.ndarray, mode: str | None = None, **kw) -> bytes:
+    img = Image.fromarray(arr) if mode is None else Image.fromarray(arr).convert(mode)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG", **kw)
+    return buf.getvalue()
+
+
+def _pil_array(data: bytes) -> np.ndarray:
+    img = Image.open(io.BytesIO(data))
+    return np.array(img.convert("RGB") if img.mode == "P" else img)
+
+
+@pytest.mark.parametrize("kind", ["rgb", "grey", "grey16", "palette", "rgba", "grey_alpha", "rgb_trns"])
+def test_png_bytes_decode_like_pil(kind):
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    data = {
+        "rgb": lambda: _png(rgb),
+        "grey": lambda: _png(rgb[..., 0]),
+        "grey16": lambda: _png(rng.integers(0, 65536, (37, 53), dtype=np.uint16)),
+        "palette": lambda: _png(rgb[..., :1].repeat(3, axis=2) // 64 * 64, "P"),
+        "rgba": lambda: _png(np.dstack([rgb, rgb[..., :1]])),
+        "grey_alpha": lambda: _png(rgb[..., 0], "LA"),
+        "rgb_trns": lambda: _png(rgb, transparency=(1, 2, 3)),
+    }[kind]()
+    cv = sample.decode_image_bytes(data)
+    expect = _pil_array(data)
+    got = sample._to_array(data)
+    assert got.dtype == expect.dtype and np.array_equal(got, expect)
+    # cv2 takes the common 8/16-bit cases; the others go to PIL
+    assert (cv is not None) == (kind in ("rgb", "grey", "grey16", "palette", "rgba"))
+
+
+def _loop_colmap(blob: bytes) -> tuple[dict, sample.Points]:
+    """The per-point reading of ``read_colmap_zip`` before issue 13 (reference)."""
+    import tempfile
+    import zipfile
+    from pathlib import Path
+
+    import pycolmap
+
+    with tempfile.TemporaryDirectory() as tmp:
+        zipfile.ZipFile(io.BytesIO(blob)).extractall(tmp)
+        rec = pycolmap.Reconstruction(str(sample._model_dir(Path(tmp))))
+    images = {im.name: np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
+              for im in rec.images.values()}
+    items = list(rec.points3D.items())
+    pts = sample.Points(np.array([p.xyz for _, p in items]).reshape(-1, 3), np.array([p.color for _, p in items],
+                        dtype=np.uint8).reshape(-1, 3), np.array([k for k, _ in items], dtype=np.int64),
+                        np.array([p.track.length() for _, p in items], dtype=np.int64))
+    return images, pts
+
+
+@pytest.mark.parametrize("variant", ["2025", "2026"])
+def test_colmap_bulk_reading_equals_the_per_point_loop(synth_row, variant):
+    row = synth_row(11, variant)
+    blob = row["colmap_binary"] if variant == "2025" else row["colmap"]
+    images, pts = sample.read_colmap_zip(blob)
+    ref_images, ref = _loop_colmap(bytes(blob))
+    assert len(pts) > 100
+    for k in ("xyz", "rgb", "ids", "track_len"):
+        assert np.array_equal(getattr(pts, k), getattr(ref, k)), k
+    assert set(images) == set(ref_images)
+    assert all(np.array_equal(images[n]["point_ids"], ref_images[n]) for n in images)
+
+
+def _palette_image(rng: np.random.Generator, h: int = 60, w: int = 80) -> np.ndarray:
+    colours = np.array(list(GESTALT.values()) + [(1, 2, 3), (255, 255, 254)], dtype=np.uint8)
+    img = colours[rng.integers(0, len(colours), (h // 4, w // 4))].repeat(4, axis=0).repeat(4, axis=1)
+    return np.ascontiguousarray(img)
+
+
+def test_colour_masks_equal_inrange_and_the_cache_follows_the_image():
+    rng = np.random.default_rng(0)
+    img = _palette_image(rng)
+    for rgb in [*GESTALT.values(), (1, 2, 3), (7, 7, 7)]:
+        c = np.asarray(rgb, dtype=np.uint8)
+        assert np.array_equal(cand.colour_mask(img, rgb), cv2.inRange(img, c, c)), rgb
+    assert cand.gestalt_classes(img) is cand.gestalt_classes(img)  # computed once
+    other = img.copy()  # another array: its own class image
+    other[:4, :4] = GESTALT["apex"]
+    assert np.array_equal(cand.colour_mask(other, GESTALT["apex"]) > 0, (other == GESTALT["apex"]).all(axis=2))
+    n = len(cand._IMAGE_CACHE)
+    del img, other
+    gc.collect()
+    assert len(cand._IMAGE_CACHE) == n - 2  # entries die with their images
+
+
+def test_blob_stats_equal_colour_blobs():
+    img = _palette_image(np.random.default_rng(1))
+    for name in VERTEX_CLASSES:
+        _lab, stats, cents = cand.colour_blobs(img.copy(), GESTALT[name])
+        s2, c2 = cand.blob_stats(img, GESTALT[name])  # no colour_blobs call on img yet: computed
+        s3, c3 = cand.blob_stats(img, GESTALT[name])  # cached
+        assert np.array_equal(stats, s2) and np.array_equal(cents, c2) and s3 is s2
+
+
+def test_edge_labels_equal_the_per_class_masks(synth_row):
+    scene = Scene.from_row(synth_row(5, "2025"))
+    cfg = PairConfig()
+    labels = edge_labels(SceneContext(scene), cfg)
+    for view, lab in zip(scene.views, labels):
+        ref = np.zeros(view.gestalt.shape[:2], dtype=np.uint8)
+        for c, name in enumerate(cfg.edge_classes):
+            col = np.asarray(GESTALT[name], dtype=np.uint8)
+            np.maximum(ref, cv2.inRange(view.gestalt, col, col) & np.uint8(c + 1), out=ref)
+        r = int(round(cfg.tolerance_px * view.gestalt.shape[1] / 1024.0))
+        ref = cv2.dilate(ref, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+        assert np.array_equal(lab, ref)
+    assert any(lab.any() for lab in labels)
+
+
+def _random_eval(net: torch.nn.Module) -> torch.nn.Module:
+    """Random weights and BatchNorm statistics, eval mode (a trained net's situation)."""
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm1d):
+                m.running_mean.normal_(0, 0.5, generator=gen)
+                m.running_var.uniform_(0.5, 2.0, generator=gen)
+                m.weight.normal_(1, 0.2, generator=gen)
+                m.bias.normal_(0, 0.2, generator=gen)
+    return net.eval()
+
+
+@pytest.mark.parametrize("kind", ["vertex", "edge"])
+def test_channels_last_forward_equals_the_net(kind):
+    torch.manual_seed(0)
+    conf = CONFIGS["cpu"].vertex if kind == "vertex" else CONFIGS["cpu"].edge
+    net = _random_eval(VertexNet(conf) if kind == "vertex" else EdgeNet(conf))
+    fast = ChannelsLast(net)
+    x = torch.randn(9, 40, conf.in_channels)
+    mask = torch.arange(40)[None, :] < torch.tensor([40, 1, 3, 40, 20, 39, 7, 40, 0])[:, None]
+    with torch.inference_mode():
+        mine, ref = fast(x, mask), net(x.transpose(1, 2).contiguous(), mask)
+    assert fast.checked is True
+    for a, b in zip(mine, ref):
+        assert torch.allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_channels_last_falls_back_to_the_net_in_training_mode():
+    net = VertexNet(CONFIGS["tiny"].vertex).train()
+    fast = ChannelsLast(net)
+    x = torch.randn(4, 16, net.conf.in_channels)
+    torch.manual_seed(1)
+    mine = fast(x, None)
+    torch.manual_seed(1)
+    ref = net(x.transpose(1, 2).contiguous(), None)
+    assert fast.checked is False and all(torch.equal(a, b) for a, b in zip(mine, ref))
+
+
+@pytest.mark.parametrize("fast_forward", [True, False])
+def test_batched_turns_equal_one_forward_per_turn(fast_forward):
+    net = _random_eval(VertexNet(CONFIGS["cpu"].vertex))
+    pipe = PointNetPipeline(PipelineConfig(tta_rotations=4, batch_size=7, fast_forward=fast_forward))
+    rng = np.random.default_rng(2)
+    pts = rng.normal(size=(10, 32, net.conf.in_channels)).astype(np.float32)
+    patches = Patches(pts, rng.integers(1, 33, 10))
+    off, logit = pipe.vertex_outputs(net, patches)
+    offsets, logits = [], []  # the loop before issue 13: one forward per turn, the net's own layout
+    mask = torch.from_numpy(np.arange(32)[None, :] < patches.n_valid[:, None])
+    for rot in tta_rotation_matrices(4):
+        p = pts.copy()
+        p[..., :3] = p[..., :3] @ rot.T
+        with torch.no_grad():
+            o = net(torch.from_numpy(p.transpose(0, 2, 1).copy()), mask)
+        offsets.append(o.offset.numpy() @ rot)
+        logits.append(o.logit.numpy())
+    assert np.allclose(off, np.mean(offsets, axis=0), atol=1e-5)
+    assert np.allclose(logit, np.mean(logits, axis=0), atol=1e-5)
+    assert not np.allclose(off, offsets[0], atol=1e-3)  # the turns do differ
+
+
+def test_tta_rotation_matrices():
+    rots = tta_rotation_matrices(4)
+    assert np.allclose(rots[1] @ [1, 0, 0], [0, 1, 0], atol=1e-7)
+    assert np.allclose(rots @ rots.transpose(0, 2, 1), np.eye(3), atol=1e-6)
+
+
+def test_fast_pipeline_gives_the_wireframe_of_the_plain_one(synth_row):
+    from s23dr.methods import get_method
+
+    scene = Scene.from_row(synth_row(4, "2026"))
+    fast = get_method("pointnet-tuned")
+    plain = PointNetPipeline(replace(fast.cfg, fast_forward=False, threads=None, batch_size=256), name="plain")
+    a, b = fast.predict(scene), plain.predict(scene)
+    assert len(a.edges) > 0
+    assert np.array_equal(a.edges, b.edges) and np.allclose(a.vertices, b.vertices, atol=1e-5)
+
+
+def test_edge_patches_hold_exactly_the_points_in_each_cylinder(synth_row):
+    from s23dr.pointnet.patches import EdgePatchConfig, edge_patches
+
+    scene = Scene.from_row(synth_row(6, "2025"))
+    ctx = SceneContext(scene)
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, len(ctx.xyz), (40, 2))
+    a, b = ctx.xyz[idx[:, 0]], ctx.xyz[idx[:, 1]] + rng.normal(0, 0.3, (40, 3))
+    cfg = EdgePatchConfig(frame="up", n_points=4096)
+    patches = edge_patches(ctx, a, b, cfg, np.random.default_rng(1))
+    a_f, b_f = ctx.to_frame(a), ctx.to_frame(b)
+    for p in range(len(a)):
+        d = b_f[p] - a_f[p]
+        length = np.linalg.norm(d)
+        u, mid = d / length, 0.5 * (a_f[p] + b_f[p])
+        rel = ctx.xyz_f - mid
+        s = rel @ u
+        inside = (np.abs(s) <= length / 2 + cfg.extend) & (np.linalg.norm(rel - s[:, None] * u, axis=1) <= cfg.radius)
+        assert patches.n_valid[p] == inside.sum() < cfg.n_points
+        got = patches.points[p, : patches.n_valid[p], :3].astype(np.float64)
+        assert np.allclose(np.sort(got, axis=0), np.sort(rel[inside], axis=0), atol=1e-5)
+    assert patches.n_valid.max() > 10
