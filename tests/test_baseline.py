@@ -143,3 +143,20 @@ def test_params_round_trip_and_tuned_method(tmp_path) -> None:
     assert baseline_tuned(path).params == ALL_ON
     with pytest.raises(FileNotFoundError, match="handcrafted_baseline.tune"):
         baseline_tuned(tmp_path / "missing.json")
+
+
+def test_tune_reads_one_split_of_its_data(tmp_path) -> None:
+    """The tuner's --split / --val-split reach the data layer: train and validation of one folder."""
+    from rowfactory import tiny_row
+
+    from s23dr.data import DataError, write_shards
+    from handcrafted_baseline.tune import DataSpec
+
+    write_shards([tiny_row("2025", seed=1, order_id="t0"), tiny_row("2025", seed=2, order_id="t1")],
+                 tmp_path / "train")
+    write_shards([tiny_row("2026", seed=3, order_id="v0")], tmp_path / "validation")
+    assert [r["order_id"] for _, r in DataSpec(str(tmp_path), split="train").rows()] == ["t0", "t1"]
+    assert [r["order_id"] for _, r in DataSpec(str(tmp_path), split="val").rows()] == ["v0"]
+    assert "split val" in DataSpec(str(tmp_path), split="val").describe()
+    with pytest.raises(DataError, match="several splits"):
+        list(DataSpec(str(tmp_path)).rows())

@@ -73,8 +73,9 @@ def test_no_split_stops_with_the_list_of_splits(hub, tmp_path):
         assert proc.returncode == 1
         assert f"{repo} has several splits (train, validation): choose one with --split NAME" in proc.stderr
         assert not (tmp_path / "sub.parquet").exists()
-    proc = run(hub, ["-m", "s23dr.evaluate", "--data", PARQUET, "--methods", "baseline"], tmp_path)
-    assert proc.returncode == 2 and "several splits (train, validation)" in proc.stderr
+    for repo in (SCRIPT, PARQUET):
+        proc = run(hub, ["-m", "s23dr.evaluate", "--data", repo, "--methods", "baseline"], tmp_path)
+        assert proc.returncode == 2 and f"{repo} has several splits (train, validation)" in proc.stderr
 
 
 def test_parquet_repo_through_datasets_and_evaluate(hub, rows, tmp_path):
@@ -89,6 +90,11 @@ def test_parquet_repo_through_datasets_and_evaluate(hub, rows, tmp_path):
     assert proc.returncode == 0, proc.stderr[-4000:]
     records = json.loads(report.read_text())["records"]
     assert sorted(r["order_id"] for r in records) == sorted(r["order_id"] for r in rows[2:])
+    proc = run(hub, ["-m", "s23dr.evaluate", "--data", SCRIPT, "--split", "train", "--methods", "baseline",
+                     "--workers", "1", "--json", str(report)], tmp_path)  # the loading-script repo
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    records = json.loads(report.read_text())["records"]
+    assert sorted(r["order_id"] for r in records) == sorted(r["order_id"] for r in rows[:2])
 
 
 def test_revision_and_inspect_of_a_hub_id(hub, rows, tmp_path):

@@ -75,3 +75,17 @@ def test_depth_colours_and_plot_basis():
         basis, _ = viz.plot_basis(np.array(up, float))
         np.testing.assert_allclose(basis @ basis.T, np.eye(3), atol=1e-12)
         assert np.linalg.det(basis) > 0 and np.allclose(basis[2], up)
+
+
+def test_split_picks_the_rows_of_one_split(tmp_path):
+    """--split works as for every other command: a folder of train + validation needs it."""
+    root = tmp_path / "two"
+    data.write_shards([tiny_row("2025", seed=5)], root / "train")
+    data.write_shards([tiny_row("2026", seed=6)], root / "validation")
+    with pytest.raises(SystemExit, match=r"several splits \(train, validation\)"):
+        viz.main(["sheet", "--data", str(root), "--out", str(tmp_path / "x.png")])
+    out = tmp_path / "val.png"
+    viz.main(["sheet", "--data", str(root), "--split", "val", "--index", "0", "--out", str(out)])
+    _png_ok(out)
+    with pytest.raises(SystemExit, match="has no row 1"):  # validation holds one row
+        viz.main(["sheet", "--data", str(root), "--split", "validation", "--index", "1", "--out", str(out)])

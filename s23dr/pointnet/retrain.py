@@ -422,9 +422,13 @@ def run_steps(run: Run, start: str | None = None) -> dict[str, str]:
     if start is not None and run.main:
         redo_from(run, start)
     run.barrier()
+    # every rank decides which steps are done before any step runs: a marker that rank 0 writes
+    # while a slower rank is still looking would make that rank skip a step, and its barrier
+    done = [_finished(run, k) for k in range(len(STEPS))]
+    run.barrier()
     status: dict[str, str] = {}
     for k, step in enumerate(STEPS):
-        marker = _finished(run, k)
+        marker = done[k]
         if marker is not None:
             log.info("step %s: done before (%.1f s), skipped", step.name, marker["seconds"])
             status[step.name] = "skipped"
