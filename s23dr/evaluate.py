@@ -8,6 +8,8 @@
                              [--json FILE] [--figures DIR]
     python -m s23dr.evaluate --data DIR --sweep [--sweep-method pointnet] [--hold best|paper|joint]
                              [--vertex-grid 0.05:0.95:0.05] [--edge-grid 0.4,0.5,0.65] ...
+    python -m s23dr.evaluate --data SRC --methods M --num-shards K --shard-index I --json part-I.json
+    python -m s23dr.evaluate --merge part-*.json [--json all.json]     # one table from the K parts
 
 Every method runs through ``s23dr.runner`` (parallel, one result per row, failures scored
 as the empty solution). ``--submission FILE`` scores an existing submission against the GT
@@ -999,7 +1001,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     from .data import add_source_args
 
     p = argparse.ArgumentParser(prog="python -m s23dr.evaluate", description=__doc__.split("\n\n")[0])
-    add_source_args(p, help="source with GT (shard folder/glob, hub id)")
+    add_source_args(p, required=False, help="source with GT (shard folder/glob, hub id); not with --merge")
     p.add_argument("--methods", help="comma-separated method names (default: baseline, "
                                      "or none when --submission, --ablation or --sweep is given)")
     p.add_argument("--submission", type=Path, help="score this submission file against the data's GT")
@@ -1024,7 +1026,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--draw", type=int, default=3, help="scenes to draw per method with --figures (default 3)")
     p.add_argument("--weights", type=Path, help="weights folder the methods read (vertex_net.*, edge_net.*, "
                                                 "*_tuned.json; default: weights/)")
+    p.add_argument("--num-shards", type=int, help="split the rows into this many parts (default: torchrun's "
+                                                   "WORLD_SIZE, else 1); this process scores one, see --merge")
+    p.add_argument("--shard-index", type=int, help="the part this process scores (default: RANK, else 0)")
+    p.add_argument("--merge", type=Path, nargs="+", metavar="JSON",
+                   help="instead of scoring: merge the --json files of the parts into one table (and --json)")
     args = p.parse_args(argv)
+    if args.merge and args.data:
+        p.error("--merge reads the parts' --json files: leave out --data")
+    if not args.merge and not args.data:
+        p.error("--data is required (or --merge the parts' JSON files)")
+    from .data import part_of
+
+    try:
+        args.part = part_of(args.num_shards, args.shard_index)
+    except ValueError as exc:
+        p.error(str(exc))
+    if args.part[1] > 1 and (args.ablation or args.sweep or args.figures or not args.json):
+        p.error("a part of the rows (--num-shards > 1) is scored with --methods / --submission and written "
+                "with --json, then merged with --merge (no --ablation, --sweep or --figures)")
     if args.ablation and args.methods:
         p.error("--ablation runs its own methods: leave out --methods")
     if args.weights is not None and not args.weights.is_dir():
@@ -1032,6 +1052,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.save_thresholds and not (args.sweep or args.ablation) or (args.save_thresholds and args.no_sweep):
         p.error("--save-thresholds needs a sweep (--sweep, or --ablation without --no-sweep)")
     return args
+
+
+def merge_parts(paths: Sequence[Path], out: Path | None = None) -> int:
+    """One table from the ``--json`` reports of disjoint parts (``--num-shards``); 1 if they overlap."""
+    records: list[dict[str, Any]] = []
+    for path in paths:
+        records += json.loads(Path(path).read_text())["records"]
+    from collections import Counter
+
+    repeated = [k for k, n in Counter((r["method"], r["order_id"]) for r in records).items() if n > 1]
+    if repeated:
+        log.error("the parts overlap: %d (method, order_id) pairs appear more than once, e.g. %s",
+                  len(repeated), repeated[0])
+        return 1
+    report = {"records": records, "summary": summarize(records), "parts": [str(p) for p in paths]}
+    print(format_table(report["summary"]))
+    if out:
+        _write_json(out, report)
+    return 0
 
 
 def _write_json(path: Path, obj: Any) -> None:
@@ -1058,11 +1097,19 @@ def _main(args: argparse.Namespace) -> int:
     workers = args.workers or len(os.sched_getaffinity(0))
     default = "" if (args.submission or args.ablation or args.sweep) else "baseline"
     names = [m for m in (args.methods or default).split(",") if m]
+    if args.merge:
+        return merge_parts(args.merge, args.json)
     try:
         rows = load(args.data, **source_options(args))
     except DataError as exc:  # a source that cannot be read: one line, no traceback
         log.error("cannot read %s: %s", args.data, exc)
         return 2
+    index, parts = args.part
+    if parts > 1:  # disjoint parts: whole data files where they divide evenly, else every parts-th row
+        from datasets.distributed import split_dataset_by_node
+
+        rows = split_dataset_by_node(rows, rank=index, world_size=parts)
+        log.info("scoring part %d of %d of %s", index + 1, parts, args.data)
     report: dict[str, Any] = {"records": [], "summary": {}}
     if names:
         report = evaluate_methods(rows, names, workers=workers, limit=args.limit, fallback=args.fallback,

@@ -157,6 +157,16 @@ def _method(name: str):
     return got
 
 
+def default_start_method() -> str | None:
+    """``spawn`` where the workers may use CUDA (a GPU is visible, or this process has initialised
+    CUDA): a forked child cannot use its parent's CUDA context. Else None, the platform default
+    (fork on Linux: workers inherit the imported methods). Never imports torch just to ask."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        return None
+    return "spawn" if torch.cuda.is_initialized() or torch.cuda.is_available() else None
+
+
 def _init_worker() -> None:
     """Worker start: one OpenMP thread for libraries imported from now on.
 
@@ -381,7 +391,8 @@ class _Loop:
 
             available()  # import the method modules once here, so forked workers inherit them
             self.threads.apply()
-            ctx = mp.get_context(self.cfg.start_method) if self.cfg.start_method else None
+            method = self.cfg.start_method or default_start_method()
+            ctx = mp.get_context(method) if method else None
             self.executor = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker)
         return self.executor
 

@@ -75,3 +75,27 @@ def test_command_line_writes_json_and_figures(tmp_path, capsys):
     assert len(report["records"]) == 4 and set(report["summary"]) == {"standin-gt", "standin-shifted"}
     assert (figs / "hss_hist.png").stat().st_size > 0
     assert len(list(figs.glob("scene_*.png"))) == 4  # 2 scenes x 2 methods
+
+
+def test_parts_of_the_rows_score_disjointly_and_merge_to_the_whole(tmp_path, capsys):
+    """--num-shards/--shard-index (or RANK/WORLD_SIZE): each part scores its own rows; --merge joins them."""
+    rs = [tiny_row("2025" if i % 2 else "2026", seed=40 + i, order_id=f"s{i}") for i in range(5)]
+    write_shards(rs, tmp_path / "shards", shard_size=2)  # 3 files: 2 + 2 + 1 rows
+    whole = tmp_path / "whole.json"
+    common = ["--data", str(tmp_path / "shards"), "--methods", "baseline", "--workers", "1"]
+    assert evaluate.main([*common, "--json", str(whole)]) == 0
+    parts = []
+    for i in range(2):
+        parts.append(tmp_path / f"part{i}.json")
+        assert evaluate.main([*common, "--num-shards", "2", "--shard-index", str(i), "--json", str(parts[-1])]) == 0
+    ids = [{r["order_id"] for r in json.loads(p.read_text())["records"]} for p in parts]
+    assert not ids[0] & ids[1] and ids[0] | ids[1] == {r["order_id"] for r in rs}
+    capsys.readouterr()
+    merged = tmp_path / "merged.json"
+    assert evaluate.main(["--merge", *map(str, parts), "--json", str(merged)]) == 0
+    assert "baseline" in capsys.readouterr().out
+    got, want = (json.loads(p.read_text())["summary"]["baseline"] for p in (merged, whole))
+    assert got["n_rows"] == want["n_rows"] == 5 and abs(got["hss"] - want["hss"]) < 1e-12
+    assert evaluate.main(["--merge", str(parts[0]), str(parts[0])]) == 1  # overlapping parts are refused
+    with pytest.raises(SystemExit):  # a part needs --json, and no sweep
+        evaluate.main([*common, "--num-shards", "2", "--shard-index", "0"])

@@ -142,3 +142,32 @@ def test_memory_stays_flat_and_a_failing_iterator_keeps_what_was_read():
                            progress=False, max_inflight=2)
     assert max(ahead) <= 3
     assert summary.n == 5 and "shard truncated" in summary.data_error
+
+
+def test_workers_are_spawned_where_cuda_may_be_used(monkeypatch):
+    """A forked child cannot use its parent's CUDA context: spawn when a GPU is visible or in use."""
+    import torch
+
+    from s23dr import runner
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)
+    assert runner.default_start_method() is None
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert runner.default_start_method() == "spawn"
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(torch.cuda, "is_initialized", lambda: True)
+    assert runner.default_start_method() == "spawn"
+
+
+def test_spawned_workers_give_the_forked_results():
+    """The CUDA-safe start method runs the same tasks (the workers import the methods themselves)."""
+    from s23dr.runner import predict_rows
+
+    rows = [tiny_row("2025", seed=60 + i) for i in range(3)]
+    got = {}
+    for method in ("fork", "spawn"):
+        out = []
+        predict_rows(rows, "baseline", workers=2, start_method=method, fallback=None, on_result=out.append)
+        got[method] = [(r.order_id, r.method, r.wireframe.vertices.tolist()) for r in out]
+    assert got["fork"] == got["spawn"] and all(m == "baseline" for _, m, _ in got["spawn"])

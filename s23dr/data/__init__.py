@@ -41,7 +41,7 @@ __all__ = [
     "COLMAP_FIELDS", "COMPETITION_DATA", "DEPTH_UNIT_ENV", "ERROR_KEY", "ERROR_ROW_FIELDS", "FLOAT32_FIELDS",
     "IMAGE_FIELDS", "REQUIRED_FIELDS", "SHARD_SUFFIXES", "DataError", "Source", "add_source_args",
     "canonical_row", "canonical_split", "count", "decode_sample", "encode_sample", "error_row", "iter_rows",
-    "list_shards", "load", "map_sample", "read_shard", "resolve", "row_at", "source_options", "split_of",
+    "list_shards", "load", "map_sample", "part_of", "read_shard", "resolve", "row_at", "source_options", "split_of",
     "write_shards",
 ]
 
@@ -108,6 +108,16 @@ def count(source: str | os.PathLike = COMPETITION_DATA, split: str | None = None
     if src.kind == "hub":
         raise DataError(f"{src.ref!r} is a hub dataset id: its samples cannot be counted locally")
     return sum(count_file(f) for f in src.files)
+
+
+def part_of(num_shards: int | None = None, shard_index: int | None = None) -> tuple[int, int]:
+    """``(index, count)`` of this process's part of the input: the arguments, else torchrun's
+    ``RANK`` / ``WORLD_SIZE``, else ``(0, 1)``."""
+    num = num_shards if num_shards is not None else int(os.environ.get("WORLD_SIZE", "1"))
+    index = shard_index if shard_index is not None else int(os.environ.get("RANK", "0"))
+    if not 0 <= index < num:
+        raise ValueError(f"shard index {index} is not in [0, {num})")
+    return index, num
 
 
 def _rows_of_files(files: list[str]) -> Iterator[dict]:

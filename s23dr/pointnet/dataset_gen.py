@@ -63,6 +63,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from ..data import part_of
 from ..sample import Scene, SceneError
 from .candidates import RECOMMENDED, CandidateConfig, Candidates, find_candidates
 from .config import EDGE_FEATURES
@@ -217,15 +218,6 @@ class InputShard:
     synth: tuple[int, int, str, tuple[int, int] | None] | None = None  # (first, count, variant, size)
     hub: tuple[str, str | None, int, int] | None = None  # (repo id, split, part, parts)
     limit: int | None = None  # read at most this many rows
-
-
-def part_of(num_shards: int | None = None, shard_index: int | None = None) -> tuple[int, int]:
-    """(index, count) of this process's part: the arguments, else torchrun's ``RANK`` / ``WORLD_SIZE``, else (0, 1)."""
-    num = num_shards if num_shards is not None else int(os.environ.get("WORLD_SIZE", "1"))
-    index = shard_index if shard_index is not None else int(os.environ.get("RANK", "0"))
-    if not 0 <= index < num:
-        raise ValueError(f"shard index {index} is not in [0, {num})")
-    return index, num
 
 
 def input_shards(data: str, synth_shard_size: int = 16, split: str | None = None, limit: int | None = None,
