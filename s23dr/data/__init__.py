@@ -30,7 +30,7 @@ from typing import Any, Iterator
 from .members import (COLMAP_FIELDS, DEPTH_UNIT_ENV, ERROR_KEY, ERROR_ROW_FIELDS, FLOAT32_FIELDS,
                       IMAGE_FIELDS, REQUIRED_FIELDS, DataError, canonical_row, decode_sample, error_row,
                       map_sample)
-from .shards import count_file, raw_samples, read_shard
+from .shards import count_file, is_parquet, raw_samples, read_shard
 from .sources import (COMPETITION_DATA, SHARD_SUFFIXES, Source, canonical_split, list_shards, resolve,
                       split_of)
 from .writer import encode_sample, write_shards
@@ -93,7 +93,7 @@ def row_at(source: str | os.PathLike, index: int, split: str | None = None, **hu
             key, members, where, problem = found
             if problem is not None:
                 raise DataError(f"{where}: {problem}")
-            row = canonical_row(members) if str(where).endswith(".parquet") else decode_sample(key, members, where)
+            row = canonical_row(members) if is_parquet(where) else decode_sample(key, members, where)
     if row is None:
         raise DataError(f"{os.fspath(source)!r} has no row {index}")
     if ERROR_KEY in row:
