@@ -27,7 +27,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -101,6 +101,7 @@ class Plan:
     revision: str | None = None
     trust_remote_code: bool = False
     token: str | None = field(default=None, repr=False)  # params.json's; never logged
+    net_server: bool | None = None  # the nets in this process for all workers (None: where CUDA is)
 
 
 def default_method(weights: Path | None = None) -> str:
@@ -260,6 +261,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--params", type=Path, help="params.json (default: ./params.json when present)")
     p.add_argument("--weights", type=weights_folder_arg, help="entry folder to run (vertex_net.*, edge_net.*, "
                                                               "*_tuned.json, entry.json; default: weights/)")
+    p.add_argument("--net-server", action=argparse.BooleanOptionalAction, default=None,
+                   help="run the nets once in this process, batched across the workers' scenes "
+                        "(default: on where CUDA is available and there are several workers)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p.parse_args(argv)
 
@@ -270,6 +274,12 @@ def make_plan(args: argparse.Namespace) -> Plan:
     method = args.method or default_method()
     fallback = None if (args.fallback or "").lower() in ("", "none") else args.fallback
     workers = args.workers or cpu_count()
+    plan = _make_plan(args, params_path, method, fallback, workers)
+    return replace(plan, net_server=args.net_server)
+
+
+def _make_plan(args: argparse.Namespace, params_path: Path | None, method: str, fallback: str | None,
+               workers: int) -> Plan:
     if params_path is not None:
         params = Params.read(params_path)
         log.info("competition mode: %s (competition %s, dataset %s, time limit %.0f s)",
@@ -329,7 +339,7 @@ def run(plan: Plan):
         summary = predict_rows(
             rows, plan.method, workers=plan.workers, time_limit=plan.time_limit, fallback=plan.fallback,
             on_result=lambda r: (writer.write_wireframe(r.order_id, r.wireframe), watch.add(r)), total=total,
-            start=START,
+            start=START, net_server=plan.net_server,
         )
     watch.finish()
     for other in plan.outputs:

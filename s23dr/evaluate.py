@@ -175,6 +175,7 @@ def evaluate_methods(
     keep_wireframes: bool = False,
     total: int | None = None,
     skip_unavailable: bool = False,
+    net_server: bool | None = None,
 ) -> dict[str, Any]:
     """Run each method over the rows; per-scene records and a summary per method.
 
@@ -207,7 +208,7 @@ def evaluate_methods(
         t0 = time.monotonic()
         try:
             predict_rows(_capture_gt(_limited(rows, limit), gts), name, workers=workers, fallback=fallback,
-                         on_result=on_result, progress=progress, total=total)
+                         on_result=on_result, progress=progress, total=total, net_server=net_server)
             verdict = probe.verdict() if skip_unavailable else None
         except _Unavailable as exc:
             verdict = exc.reason
@@ -305,10 +306,15 @@ def _map(fn, items: Iterable[Any], workers: int, chunk: int = 64, initializer=No
     if workers <= 1:
         yield from map(fn, items)
         return
+    import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
+    from .runner import default_start_method
+
+    start = default_start_method()  # spawn where the workers may use CUDA, as the runner's
     it = iter(items)
-    with ProcessPoolExecutor(workers, initializer=initializer) as ex:
+    with ProcessPoolExecutor(workers, initializer=initializer,
+                             mp_context=mp.get_context(start) if start else None) as ex:
         while batch := list(islice(it, chunk * workers)):
             yield from ex.map(fn, batch, chunksize=max(1, len(batch) // (4 * workers)))
 
@@ -416,6 +422,7 @@ def ablation(
     progress: bool = True,
     methods: Sequence[tuple[str, str]] = ABLATION,
     keep_wireframes: bool = False,
+    net_server: bool | None = None,
 ) -> dict[str, Any]:
     """The paper's Table I on ``rows``: one entry per ``(label, method)``, n/a when unavailable.
 
@@ -429,7 +436,7 @@ def ablation(
     registered = set(available())
     runnable = [m for _, m in methods if m in registered]
     report = evaluate_methods(rows, runnable, workers=workers, limit=limit, fallback=None, progress=progress,
-                              keep_wireframes=keep_wireframes, skip_unavailable=True)
+                              keep_wireframes=keep_wireframes, skip_unavailable=True, net_server=net_server)
     table: list[dict[str, Any]] = []
     for label, method in methods:
         entry: dict[str, Any] = {"label": label, "method": method, "paper": PAPER_TABLE_I.get(method)}
@@ -1021,6 +1028,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--limit", type=int, help="first N rows only")
     p.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     p.add_argument("--fallback", help="fallback method for failing scenes (default: none)")
+    p.add_argument("--net-server", action=argparse.BooleanOptionalAction, default=None,
+                   help="run the nets once in this process, batched across the workers' scenes "
+                        "(default: on where CUDA is available and there are several workers)")
     p.add_argument("--json", type=Path, help="write records and summary (and ablation, sweeps) here")
     p.add_argument("--figures", type=Path, help="folder for the HSS histograms, scene drawings and sweep plots")
     p.add_argument("--draw", type=int, default=3, help="scenes to draw per method with --figures (default 3)")
@@ -1113,9 +1123,9 @@ def _main(args: argparse.Namespace) -> int:
     report: dict[str, Any] = {"records": [], "summary": {}}
     if names:
         report = evaluate_methods(rows, names, workers=workers, limit=args.limit, fallback=args.fallback,
-                                  keep_wireframes=args.figures is not None)
+                                  keep_wireframes=args.figures is not None, net_server=args.net_server)
     if args.ablation:
-        abl = ablation(rows, workers=workers, limit=args.limit)
+        abl = ablation(rows, workers=workers, limit=args.limit, net_server=args.net_server)
         report["records"] += abl["records"]
         report["summary"].update(abl["summary"])
         report["ablation"] = {"table": abl["table"], "ratios": abl["ratios"]}

@@ -17,6 +17,11 @@ row into exactly one ``Result``, in input order, and never raises for a bad samp
 - when a row holds a GT wireframe, the worker scores the prediction with ``s23dr.metric.hss``
   (in parallel); a tqdm bar shows the running mean HSS.
 
+- on a CUDA machine with several workers (``RunConfig.net_server``), the nets live once in this
+  process (``pointnet.net_server.NetServer``) and batch the patches of the workers' scenes into
+  one forward; the workers, spawned, do the decoding and every CPU stage. Without CUDA each
+  worker runs its own nets on the CPU, as with one worker.
+
 A method may expose extra per-scene numbers as a dict attribute ``last_metrics`` set by
 ``predict``; they are copied into ``Result.extras``.
 """
@@ -83,6 +88,9 @@ class RunConfig:
     task_timeout: float | None = 900.0  # seconds one sample may take in a worker process
     retry_with_fallback: bool = True  # a sample whose main method raises is retried with the fallback
     start_method: str | None = None  # multiprocessing start method; None: the platform default
+    #: the nets in this process for all workers, forwards batched across scenes
+    #: (``pointnet.net_server``); None: where CUDA is available and there are several workers
+    net_server: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -127,6 +135,7 @@ class RunSummary:
     mean_iou: float | None
     wall_seconds: float  # of this loop (not counting time before it, e.g. making data)
     data_error: str | None = None  # why reading the rows stopped early, if it did
+    net_server: dict[str, float] | None = None  # the net server's counts (``ServerStats``), if one ran
 
 
 # --------------------------------------------------------------------------- worker side
@@ -167,14 +176,28 @@ def default_start_method() -> str | None:
     return "spawn" if torch.cuda.is_initialized() or torch.cuda.is_available() else None
 
 
-def _init_worker() -> None:
-    """Worker start: one OpenMP thread for libraries imported from now on.
+def _init_worker(server_args: tuple | None = None) -> None:
+    """Worker start: one OpenMP thread for libraries imported from now on; with ``server_args``
+    (``NetServer.worker_args()``), the nets' forwards go to the parent's net server.
 
     Libraries already imported are limited in the parent before forking (``_ThreadLimit``):
     calling ``cv2.setNumThreads`` in a forked child can deadlock on the parent's thread pool.
     """
     os.environ["OMP_NUM_THREADS"] = "1"
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler (script.py's)
+    if server_args is not None:
+        from .pointnet import net_server
+
+        net_server.connect(*server_args)
+
+
+def _cuda_available() -> bool:
+    """Whether torch sees a GPU (imports torch)."""
+    try:
+        import torch
+    except ImportError:
+        return False
+    return bool(torch.cuda.is_available())
 
 
 class _ThreadLimit:
@@ -339,6 +362,7 @@ class _Loop:
         self.stats = _Stats()
         self.inflight: deque[_Slot] = deque()
         self.executor: ProcessPoolExecutor | None = None
+        self.server = None  # pointnet.net_server.NetServer, started with the first pool that uses it
         self.threads = _ThreadLimit()
         self.expired = False
         self.data_error: str | None = None
@@ -385,15 +409,29 @@ class _Loop:
 
     # ---- executor
 
+    def _use_server(self) -> bool:
+        wanted = self.cfg.net_server
+        return self.workers > 1 and (wanted if wanted is not None else _cuda_available())
+
     def _executor(self) -> ProcessPoolExecutor:
         if self.executor is None:
             from .methods import available
 
             available()  # import the method modules once here, so forked workers inherit them
+            server = self._use_server()
+            # the server's thread (and CUDA) live in this process: its workers are spawned
+            method = "spawn" if server else self.cfg.start_method or default_start_method()
             self.threads.apply()
-            method = self.cfg.start_method or default_start_method()
             ctx = mp.get_context(method) if method else None
-            self.executor = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker)
+            if server and self.server is None:
+                from .pointnet.net_server import NetServer
+
+                self.server = NetServer(self.workers, ctx=ctx or mp.get_context()).start()
+                log.info("net server: the nets run in this process on %s for %d workers",
+                         self.server.device, self.workers)
+            args = (self.server.worker_args(),) if self.server is not None else (None,)
+            self.executor = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker,
+                                                initargs=args)
         return self.executor
 
     def _kill_executor(self) -> None:
@@ -530,6 +568,12 @@ class _Loop:
             else:
                 self._shutdown()
             self.threads.restore()
+            if self.server is not None:
+                self.server.stop()
+                st = self.server.stats
+                log.info("net server: %d forwards for %d requests (%.1f per forward, at most %d), "
+                         "%d patches, %.1f s busy", st.forwards, st.requests,
+                         st.as_dict()["requests_per_forward"], st.max_requests_per_forward, st.patches, st.busy_s)
 
     def _pop(self) -> Result:
         slot = self.inflight[0]
@@ -565,6 +609,7 @@ class _Loop:
             n=s.n, by_method=dict(s.by_method), n_failed=s.n_failed, n_scored=len(s.scores),
             mean_hss=s.mean("hss"), mean_f1=s.mean("f1"), mean_iou=s.mean("iou"),
             wall_seconds=time.monotonic() - self.began, data_error=self.data_error,
+            net_server=self.server.stats.as_dict() if self.server is not None else None,
         )
 
 
