@@ -318,8 +318,9 @@ def run(plan: Plan):
              plan.mode, plan.source, ", ".join(map(str, plan.outputs)), plan.method, plan.fallback,
              plan.workers, f"{plan.time_limit:.0f} s" if plan.time_limit else "none")
     try:
+        # encoded: the images travel to the workers as their PNG bytes and are decoded there
         rows = iter(load(plan.source, plan.split, revision=plan.revision, token=plan.token,
-                         trust_remote_code=plan.trust_remote_code))
+                         trust_remote_code=plan.trust_remote_code, encoded=True))
         first = next(rows, None)
     except Exception as exc:  # nothing readable there: say what and where, no traceback
         log.error("cannot read the data %s: %s", plan.source, exc if isinstance(exc, DataError)

@@ -1,11 +1,16 @@
 """Benchmark: the entry against the official baseline, per scene, on the same rows in one run.
 
-For each ``--data`` source (rows as ``s23dr.data.iter_rows`` gives them, e.g. synthetic scenes
-at the real resolutions 1024x765 and 768x576), scene by scene and interleaved: the official
-``predict_wireframe(row)`` (its own decode included) and ``Scene.from_row(row)`` +
-``method.predict(scene)`` of each ``--methods`` entry. With ``--other-tree DIR`` the same
+For each ``--data`` source (e.g. synthetic scenes at the real resolutions 1024x765 and 768x576),
+scene by scene and interleaved, decoding included: the official ``predict_wireframe`` on the row
+as ``datasets`` gives it (PIL images: ``members.canonical_row`` of the encoded row, timed with
+it), and ``Scene.from_row(row)`` + ``method.predict(scene)`` of each ``--methods`` entry on the
+encoded row that ``script.py`` reads (PNG bytes, decoded in ``from_row``). With
+``--decoded-rows`` both get rows decoded before the clock starts (the figures before issue 13's
+encoded rows). With ``--other-tree DIR`` the same
 methods are also timed from another checkout (e.g. the code before a change), in a child
-process that times the same rows in turn with the others, so every column sees the same load.
+process that times the same rows in turn with the others, so every column sees the same load
+(its rows decoded before timing, as older trees read no encoded rows: use ``--decoded-rows``
+to compare it with this tree).
 
 Prints per source the median wall seconds per scene of each and the ratios official / entry,
 and the median CPU seconds. The first row is run once untimed by every timer (imports, weights).
@@ -31,11 +36,11 @@ import numpy as np
 log = logging.getLogger("bench_entry")
 
 
-def _rows(src: str, n: int) -> list[dict]:
+def _rows(src: str, n: int, encoded: bool = False) -> list[dict]:
     from s23dr.data import iter_rows
 
     out = []
-    for k, row in enumerate(iter_rows(src)):
+    for k, row in enumerate(iter_rows(src, encoded=True) if encoded else iter_rows(src)):
         if k >= n:
             break
         out.append(row)
@@ -49,9 +54,14 @@ def _timed(fn) -> tuple[float, float]:
 
 
 def official(row: dict) -> None:
-    """The organisers' baseline on a row (prints silenced; a crash counts as done)."""
+    """The organisers' baseline on a row (prints silenced; a crash counts as done); an encoded
+    row is first decoded as ``datasets`` would give it (PIL images, 16-bit millimetre depth)."""
     from hoho2025.example_solutions import predict_wireframe
 
+    from s23dr.data.members import canonical_row, is_encoded
+
+    if any(is_encoded(g) for g in row.get("gestalt", ())):
+        row = canonical_row(row)
     with contextlib.redirect_stdout(io.StringIO()):
         try:
             predict_wireframe(row)
@@ -102,6 +112,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, help="torch / cv2 threads of every timer (default: the libraries')")
     ap.add_argument("--net-threads", default="", help="also time the PointNet methods with these "
                     "PipelineConfig.threads, e.g. 1,2,0 (0: torch's default)")
+    ap.add_argument("--decoded-rows", action="store_true", help="decode the rows before timing (not in the times)")
     ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(message)s")
@@ -136,11 +147,14 @@ def main() -> None:
 
     import torch
 
-    print(f"torch threads {torch.get_num_threads()}; machine: {os.cpu_count()} cores, load "
+    from s23dr.sample import Scene
+
+    print("rows: " + ("decoded before timing" if args.decoded_rows else "encoded, decoding timed") +
+          f"; torch threads {torch.get_num_threads()}; machine: {os.cpu_count()} cores, load "
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     for s, src in enumerate(args.data):
-        rows = _rows(src, args.scenes)
-        size = np.asarray(rows[0]["gestalt"][0]).shape[1::-1]
+        rows = _rows(src, args.scenes, encoded=not args.decoded_rows)
+        size = Scene.from_row(rows[0]).views[0].size
         official(rows[0])
         timer(rows[0])
         if other:

@@ -1,6 +1,7 @@
 """Profile: where each scene's time goes, decode included, for the entry's methods.
 
-For every scene of ``--data`` (rows as ``s23dr.data.iter_rows`` gives them) and every
+For every scene of ``--data`` (rows as ``s23dr.data.iter_rows`` gives them; with ``--encoded``
+as ``script.py`` reads them, the images still PNG bytes that ``from_row`` decodes) and every
 ``--methods`` entry, times ``Scene.from_row`` and ``method.predict`` with the library's stage
 functions wrapped by exclusive timers (a stage's time excludes the stages it calls), then
 prints per method a table of the mean seconds per scene of each stage and its share of the
@@ -126,7 +127,10 @@ def decode_modalities(row: dict, timers: Timers) -> None:
     for i in range(len(row["image_ids"])):
         for key in ("gestalt", "ade", "depth"):
             img = row[key][i]
-            size = img.size if hasattr(img, "size") and not isinstance(img, np.ndarray) else img.shape[1::-1]
+            if isinstance(img, bytes):  # an encoded row's PNG: its size from the IHDR chunk
+                size = (int.from_bytes(img[16:20], "big"), int.from_bytes(img[20:24], "big"))
+            else:
+                size = img.size if hasattr(img, "size") and not isinstance(img, np.ndarray) else img.shape[1::-1]
             t0 = time.perf_counter()
             if key == "depth":
                 sample._depth(img, tuple(size))
@@ -179,6 +183,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, help="torch / cv2 threads (default: the libraries' own)")
     ap.add_argument("--json", type=Path, help="write the per-method tables here")
     ap.add_argument("--png", action="store_true", help="instead: PIL against cv2 on the shards' PNG members")
+    ap.add_argument("--encoded", action="store_true", help="rows as script.py reads them: PNG bytes decoded in from_row")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(message)s")
     if args.png:
@@ -197,11 +202,11 @@ def main() -> None:
         cv2.setNumThreads(args.threads)
     rows = []
     for src in args.data:
-        for k, row in enumerate(iter_rows(src)):
+        for k, row in enumerate(iter_rows(src, encoded=args.encoded)):
             if k >= args.scenes:
                 break
             rows.append(row)
-    sizes = sorted({tuple(np.asarray(r["gestalt"][0]).shape[1::-1]) for r in rows})
+    sizes = sorted({tuple(sample._to_array(r["gestalt"][0]).shape[1::-1]) for r in rows})
     print(f"{len(rows)} scenes from {', '.join(args.data)}; image sizes {sizes}; torch threads "
           f"{torch.get_num_threads()}")
 

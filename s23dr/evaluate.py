@@ -1110,7 +1110,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.merge:
         return merge_parts(args.merge, args.json)
     try:
-        rows = load(args.data, **source_options(args))
+        rows = load(args.data, **source_options(args), encoded=True)  # images decoded in the workers
     except DataError as exc:  # a source that cannot be read: one line, no traceback
         log.error("cannot read %s: %s", args.data, exc)
         return 2

@@ -5,7 +5,10 @@ A *row* is exactly a decoded hub row (``docs/hoho_format.md`` §1): per-view lis
 (``colmap_binary`` in 2025, ``colmap`` text in 2026 with ``pose_only_in_colmap``) and the GT
 wireframe ``wf_vertices``/``wf_edges``/``wf_classifications`` when present.
 
-``Scene.from_row`` is the only place that touches bytes and PIL images. All per-view rasters
+``Scene.from_row`` is the only place that touches bytes and PIL images. An image may also be
+its file's bytes (rows read with ``s23dr.data.load(..., encoded=True)``): it is decoded here,
+in the process that predicts the row, and encoded depth is brought to millimetres by the data
+layer's rule. All per-view rasters
 are brought to the size of the view's COLMAP camera, so pixel coordinates of every modality
 and of both camera sets agree.
 """
@@ -17,7 +20,7 @@ import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -162,6 +165,10 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
     except Exception as exc:  # corrupt zip, unreadable model
         raise fail(f"cannot read the COLMAP model: {exc}") from exc
 
+    try:
+        depths = _depth_views(row["depth"])
+    except Exception as exc:
+        raise fail(f"cannot decode the depth images: {exc}") from exc
     id_to_idx = _index_of(points.ids)
     views: list[View] = []
     for i in range(n):
@@ -185,7 +192,7 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
             size = colmap_cam.size
             gestalt = _rgb(row["gestalt"][i], size, cv2.INTER_NEAREST)
             ade = _rgb(row["ade"][i], size, cv2.INTER_NEAREST)
-            depth = _depth(row["depth"][i], size)
+            depth = _depth(depths[i], size)
         except Exception as exc:
             raise fail(f"view {i}: cannot decode images: {exc}") from exc
         obs = cim["point_ids"]
@@ -239,6 +246,24 @@ def _index_of(ids: np.ndarray):
         return np.unique(order[pos[ok]])
 
     return lookup
+
+
+def _is_file(img: Any) -> bool:
+    """Whether an image value is still its file's bytes (an encoded row's)."""
+    if isinstance(img, Mapping):
+        img = img.get("bytes")
+    return isinstance(img, (bytes, bytearray, memoryview))
+
+
+def _depth_views(images: Sequence[Any]) -> Sequence[Any]:
+    """The depth views; those of an encoded row (files' bytes) decoded here and brought to 16-bit
+    millimetres by the data layer's own rule (``s23dr.data.members.depth_mm``: the unit guessed
+    from all views, or ``S23DR_DEPTH_UNIT``), as it does for the rows it decodes itself."""
+    if not any(_is_file(d) for d in images):
+        return images
+    from .data.members import depth_mm
+
+    return depth_mm([_to_array(d) for d in images])
 
 
 def _to_array(img: Any) -> np.ndarray:

@@ -90,6 +90,7 @@ def test_parquet_repo_through_datasets_and_evaluate(hub, rows, tmp_path):
     assert proc.returncode == 0, proc.stderr[-4000:]
     records = json.loads(report.read_text())["records"]
     assert sorted(r["order_id"] for r in records) == sorted(r["order_id"] for r in rows[2:])
+    assert not any(r["failed"] for r in records)  # images read undecoded (ds.decode(False)), decoded per scene
     proc = run(hub, ["-m", "s23dr.evaluate", "--data", SCRIPT, "--split", "train", "--methods", "baseline",
                      "--workers", "1", "--json", str(report)], tmp_path)  # the loading-script repo
     assert proc.returncode == 0, proc.stderr[-4000:]

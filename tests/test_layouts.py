@@ -153,6 +153,37 @@ def test_layout_reads_back_as_the_canonical_row(tmp_path, name):
     assert data.count(shard) == 2
 
 
+@pytest.mark.parametrize("name", list(LAYOUTS))
+def test_encoded_rows_become_the_same_scene(tmp_path, name, monkeypatch):
+    """``encoded=True`` (what script.py and evaluate read): PNG members stay bytes, so a row
+    crosses to a worker compressed, and ``Scene.from_row`` there gives the decoded row's Scene
+    (depth units included: guessed, or fixed by the environment)."""
+    import pickle
+
+    layout = LAYOUTS[name]
+    shard = write_tar(tmp_path / "x-000.tar", [(f"s{i}", sample_members(r, layout)) for i, r in enumerate(rows())])
+    for unit in ("", "cm") if layout.depth == "png-cm" else ("",):
+        monkeypatch.setenv(data.DEPTH_UNIT_ENV, unit)
+        for plain, enc in zip(data.iter_rows(shard), data.iter_rows(shard, encoded=True)):
+            assert all(isinstance(g, bytes) for g in enc["gestalt"] + enc["ade"])
+            assert all(isinstance(d, bytes) for d in enc["depth"]) == (layout.depth.startswith("png"))
+            assert len(pickle.dumps(enc)) < len(pickle.dumps(plain)) / 2
+            a, b = Scene.from_row(plain), Scene.from_row(enc)
+            for va, vb in zip(a.views, b.views):
+                for k in ("gestalt", "ade", "depth"):
+                    got, want = getattr(vb, k), getattr(va, k)
+                    assert got.dtype == want.dtype and np.array_equal(got, want), k
+
+
+def test_encoded_rows_of_a_corrupt_png_fail_in_the_scene_not_the_stream(tmp_path):
+    members = sample_members(rows()[0], Layout())
+    members["gestalt.1.png"] = members["gestalt.1.png"][:40]
+    shard = write_tar(tmp_path / "bad.tar", [("k", members)])
+    (row,) = data.iter_rows(shard, encoded=True)
+    with pytest.raises(Exception, match="view 1: cannot decode images"):
+        Scene.from_row(row)
+
+
 def test_inspect_maps_every_member_of_each_layout(tmp_path, capsys):
     for n, (name, layout) in enumerate(LAYOUTS.items()):
         write_tar(tmp_path / "all" / f"layout-{n:02d}.tar", [(f"s{n}", sample_members(rows()[n % 2], layout))])

@@ -1,7 +1,8 @@
 """Where rows come from: hub ids, local shards, the competition's ``/tmp/data``.
 
 Every reader yields *canonical rows*: exactly a decoded hub row (``docs/hoho_format.md``
-§1): ``PIL.Image`` lists for ``gestalt``/``ade``/``depth`` (depth 16-bit, millimetres),
+§1): ``PIL.Image`` lists for ``gestalt``/``ade``/``depth`` (depth 16-bit, millimetres; or,
+read with ``encoded=True``, the PNG / JPEG / WebP files' bytes, decoded by ``Scene.from_row``),
 ``bytes`` for ``colmap_binary``/``colmap``, plain (nested) lists and scalars for the rest.
 A sample that cannot be read becomes an *error row* ``{"order_id", "__error__": why}``
 (``ERROR_KEY``), which ``Scene.from_row`` refuses, so the entry writes the empty solution
@@ -47,12 +48,15 @@ __all__ = [
 
 
 def load(source: str | os.PathLike = COMPETITION_DATA, split: str | None = None, *,
-         revision: str | None = None, token: str | None = None, trust_remote_code: bool = False):
+         revision: str | None = None, token: str | None = None, trust_remote_code: bool = False,
+         encoded: bool = False):
     """A streaming ``datasets.IterableDataset`` of canonical rows from any source.
 
     Local sources and loading-script hub repos have one generator shard per data file, so
     ``datasets.distributed.split_dataset_by_node`` and DataLoader workers split them without
-    overlap. Rows pass through untouched (PIL images and bytes are not re-encoded).
+    overlap. Rows pass through untouched (PIL images and bytes are not re-encoded). With
+    ``encoded`` the PNG / JPEG / WebP images stay their files' bytes, for ``Scene.from_row`` to
+    decode where the row is predicted (``members`` docstring).
     """
     import datasets
 
@@ -60,21 +64,23 @@ def load(source: str | os.PathLike = COMPETITION_DATA, split: str | None = None,
     if src.kind == "hub":
         from .hub import hub_dataset
 
-        return hub_dataset(src.ref, split, revision, token, trust_remote_code)
-    return datasets.IterableDataset.from_generator(_rows_of_files, gen_kwargs={"files": [str(s) for s in src.files]})
+        return hub_dataset(src.ref, split, revision, token, trust_remote_code, encoded)
+    return datasets.IterableDataset.from_generator(_rows_of_files, gen_kwargs={"files": [str(s) for s in src.files],
+                                                                               "encoded": encoded})
 
 
 def iter_rows(source: str | os.PathLike = COMPETITION_DATA, split: str | None = None, *,
               revision: str | None = None, token: str | None = None,
-              trust_remote_code: bool = False) -> Iterator[dict]:
+              trust_remote_code: bool = False, encoded: bool = False) -> Iterator[dict]:
     """Plain-Python iterator of canonical rows (no ``datasets`` machinery for local sources).
 
     The source is resolved at once: a bad source raises ``DataError`` here, not on the first row.
     """
     src = resolve(source, split)
     if src.kind == "hub":
-        return iter(load(source, split, revision=revision, token=token, trust_remote_code=trust_remote_code))
-    return _rows_of_files([str(s) for s in src.files])
+        return iter(load(source, split, revision=revision, token=token, trust_remote_code=trust_remote_code,
+                         encoded=encoded))
+    return _rows_of_files([str(s) for s in src.files], encoded)
 
 
 def row_at(source: str | os.PathLike, index: int, split: str | None = None, **hub: Any) -> dict:
@@ -120,9 +126,9 @@ def part_of(num_shards: int | None = None, shard_index: int | None = None) -> tu
     return index, num
 
 
-def _rows_of_files(files: list[str]) -> Iterator[dict]:
+def _rows_of_files(files: list[str], encoded: bool = False) -> Iterator[dict]:
     for f in files:
-        yield from read_shard(f)
+        yield from read_shard(f, encoded)
 
 
 # --------------------------------------------------------------------------- command lines

@@ -157,8 +157,9 @@ def open_repo(repo_id: str, revision: str | None = None, token: str | None = Non
 
 
 def hub_dataset(repo_id: str, split: str | None = None, revision: str | None = None, token: str | None = None,
-                trust_remote_code: bool = False):
-    """A ``datasets.IterableDataset`` of canonical rows of one split of a hub dataset."""
+                trust_remote_code: bool = False, encoded: bool = False):
+    """A ``datasets.IterableDataset`` of canonical rows of one split of a hub dataset
+    (``encoded``: image files stay bytes, ``members`` docstring)."""
     import datasets
 
     repo = open_repo(repo_id, revision, token)
@@ -166,21 +167,21 @@ def hub_dataset(repo_id: str, split: str | None = None, revision: str | None = N
     if repo.script and trust_remote_code and old_datasets:
         log.warning("%s: running its loading script %s (--trust-remote-code, datasets %s)",
                     repo_id, repo.script, datasets.__version__)
-        return _with_datasets(repo, split, trust_remote_code=True)
+        return _with_datasets(repo, split, trust_remote_code=True, encoded=encoded)
     if trust_remote_code:
         log.warning("--trust-remote-code ignored: datasets %s has no loading scripts; %s is read %s",
                     datasets.__version__, repo_id,
                     "from its data files" if repo.script else "as a plain data repo")
     if repo.script is None:
-        return _with_datasets(repo, split)
+        return _with_datasets(repo, split, encoded=encoded)
     split, files = repo.files_of(split)
     log.info("%s is a loading-script repo (%s): reading its %d %s files of split %s directly",
              repo_id, repo.script, len(files), split, split)
     return datasets.IterableDataset.from_generator(iter_hub_files, gen_kwargs={
-        "files": files, "repo_id": repo.repo_id, "revision": repo.revision, "token": repo.token})
+        "files": files, "repo_id": repo.repo_id, "revision": repo.revision, "token": repo.token, "encoded": encoded})
 
 
-def _with_datasets(repo: HubRepo, split: str | None, trust_remote_code: bool = False):
+def _with_datasets(repo: HubRepo, split: str | None, trust_remote_code: bool = False, encoded: bool = False):
     import datasets
 
     kw: dict[str, Any] = {"revision": repo.revision, "token": repo.token, "streaming": True}
@@ -201,7 +202,9 @@ def _with_datasets(repo: HubRepo, split: str | None, trust_remote_code: bool = F
             ds = datasets.load_dataset(repo.repo_id, split=match[0], **kw)
     log.info("%s: split %s through datasets.load_dataset(streaming=True)", repo.repo_id,
              split or names[0])
-    return ds.map(canonical_row, remove_columns=ds.column_names)
+    if encoded:  # images as {"bytes", "path"}, not PIL: decoded in the workers (Scene.from_row)
+        ds = ds.decode(False)
+    return ds.map(canonical_row, remove_columns=ds.column_names, fn_kwargs={"encoded": encoded})
 
 
 def _split_names(repo: HubRepo, kw: dict[str, Any]) -> list[str]:
@@ -216,7 +219,7 @@ def _split_names(repo: HubRepo, kw: dict[str, Any]) -> list[str]:
 
 
 def iter_hub_files(files: list[str], repo_id: str, revision: str | None = None,
-                   token: str | None = None) -> Iterator[dict]:
+                   token: str | None = None, encoded: bool = False) -> Iterator[dict]:
     """Canonical rows of hub data files, each streamed through ``HfFileSystem``."""
     from huggingface_hub import HfFileSystem
 
@@ -226,4 +229,4 @@ def iter_hub_files(files: list[str], repo_id: str, revision: str | None = None,
         where = f"hf://{hub.url(path)}"
         log.info("streaming %s", where)
         with hub_errors(hub.repo_id, hub.revision), fs.open(hub.url(path), "rb", block_size=STREAM_BLOCK) as f:
-            yield from (read_parquet(f, where) if is_parquet(path) else read_tar(f, where))
+            yield from (read_parquet(f, where, encoded) if is_parquet(path) else read_tar(f, where, encoded))

@@ -16,6 +16,13 @@ Depth is brought to the canonical 16-bit millimetres whatever it came as: a 16-b
 float TIFF or an ``.npy`` array, in millimetres, centimetres or metres. The unit is guessed
 from the values (``guess_depth_unit``) unless ``S23DR_DEPTH_UNIT`` names it.
 
+*Encoded rows* (``encoded=True``, what ``script.py`` and ``s23dr.evaluate`` read): the PNG,
+JPEG and WebP members of the image fields stay the file's bytes, so a row crosses to a worker
+process as its compressed images (tens of kB a view, not the 2-6 MB of the raster), and
+``Scene.from_row`` decodes them there. Depth kept as bytes is brought to millimetres there,
+by the same rule (``depth_mm``); a row whose depth views are not all such files has its depth
+decoded here as before.
+
 Members that cannot be mapped are dropped with a warning; a sample that then lacks a field
 the ``Scene`` needs is a ``DataError`` naming both (the readers turn it into an error row).
 """
@@ -50,6 +57,8 @@ KNOWN_FIELDS: frozenset[str] = frozenset({
 #: other names for canonical fields seen in foreign layouts
 ALIASES: dict[str, str] = {"ade20k": "ade", "ade_20k": "ade", "depths": "depth", "gestalts": "gestalt"}
 IMAGE_EXTS: frozenset[str] = frozenset({"png", "jpg", "jpeg", "webp", "tif", "tiff", "bmp"})
+#: the file signatures of the images an encoded row keeps as bytes (PNG, JPEG, WebP)
+ENCODED_MAGIC: tuple[bytes, ...] = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff", b"RIFF")
 VALUE_EXTS: frozenset[str] = frozenset({"json", "npy", "txt", "zip", "bin"})
 #: the field of an error row holding why its sample could not be decoded
 ERROR_KEY = "__error__"
@@ -154,8 +163,9 @@ def parse_member(suffix: str) -> Member:
 
 # --------------------------------------------------------------------------- decoding
 
-def map_sample(key: str, members: Mapping[str, Any], where: str = "<sample>") -> MappedSample:
-    """Map and decode every member of sample ``key``; problems are collected, not raised."""
+def map_sample(key: str, members: Mapping[str, Any], where: str = "<sample>", encoded: bool = False) -> MappedSample:
+    """Map and decode every member of sample ``key``; problems are collected, not raised.
+    ``encoded``: image files stay bytes (the module docstring)."""
     out = MappedSample(key, where, {}, [])
     row = out.row
     views: dict[str, dict[str, Any]] = {}
@@ -164,7 +174,7 @@ def map_sample(key: str, members: Mapping[str, Any], where: str = "<sample>") ->
         m = parse_member(suffix)
         if m.field is not None and m.problem is None:
             try:
-                value = _decode(members[suffix], m.ext, m.field)
+                value = _decode(members[suffix], m.ext, m.field, encoded)
             except Exception as exc:
                 out.problems.append(f"cannot decode member {key}.{suffix}: {exc}")
                 out.members.append(m)
@@ -200,7 +210,7 @@ def map_sample(key: str, members: Mapping[str, Any], where: str = "<sample>") ->
         row["order_id"] = str(row["order_id"])
     else:
         row["order_id"] = key.rsplit("/", 1)[-1]
-    if isinstance(row.get("depth"), list) and row["depth"]:
+    if isinstance(row.get("depth"), list) and row["depth"] and not all(is_encoded(d) for d in row["depth"]):
         try:
             row["depth"], out.depth = normalise_depth(row["depth"])
         except Exception as exc:
@@ -212,9 +222,9 @@ def map_sample(key: str, members: Mapping[str, Any], where: str = "<sample>") ->
     return out
 
 
-def decode_sample(key: str, members: Mapping[str, Any], where: str = "<sample>") -> dict:
+def decode_sample(key: str, members: Mapping[str, Any], where: str = "<sample>", encoded: bool = False) -> dict:
     """One canonical row from the members of sample ``key``; ``DataError`` if it cannot be one."""
-    mapped = map_sample(key, members, where)
+    mapped = map_sample(key, members, where, encoded)
     if mapped.problems:
         raise DataError(f"{where}: " + "; ".join(mapped.problems))
     return mapped.row
@@ -278,13 +288,16 @@ def _order_views(out: MappedSample, views: dict[str, dict[str, Any]]) -> None:
         _merge(out, {name: value}, f"{out.key}.{name}.V")
 
 
-def _decode(value: Any, ext: str | None, name: str) -> Any:
-    """Decode raw member bytes by extension; values already decoded (hub columns) pass through."""
+def _decode(value: Any, ext: str | None, name: str, encoded: bool = False) -> Any:
+    """Decode raw member bytes by extension; values already decoded (hub columns) pass through.
+    ``encoded``: PNG, JPEG and WebP files of the image fields stay bytes (``keeps_encoded``)."""
     if ext is None or ext in ("zip", "bin"):
         if isinstance(value, Mapping) and "bytes" in value:
             value = value["bytes"]
         return bytes(value)
     if ext in IMAGE_EXTS:
+        if encoded and name in IMAGE_FIELDS and keeps_encoded(value):
+            return bytes(value["bytes"] if isinstance(value, Mapping) else value)
         return _image(value)
     if ext == "json":
         return json.loads(value) if isinstance(value, (bytes, bytearray, str)) else value
@@ -296,6 +309,21 @@ def _decode(value: Any, ext: str | None, name: str) -> Any:
     if ext == "txt":
         return value.decode("utf-8").strip() if isinstance(value, (bytes, bytearray)) else str(value)
     raise DataError(f"unknown extension {ext!r}")
+
+
+def is_encoded(value: Any) -> bool:
+    """Whether an image value is still its file's bytes (raw, or a hub ``{"bytes": ...}``)."""
+    if isinstance(value, Mapping):
+        value = value.get("bytes")
+    return isinstance(value, (bytes, bytearray, memoryview))
+
+
+def keeps_encoded(value: Any) -> bool:
+    """Whether an encoded row keeps this image value as bytes: a PNG, JPEG or WebP file."""
+    if not is_encoded(value):
+        return False
+    head = bytes((value["bytes"] if isinstance(value, Mapping) else value)[:12])
+    return head.startswith(ENCODED_MAGIC[:2]) or (head.startswith(ENCODED_MAGIC[2]) and head[8:12] == b"WEBP")
 
 
 def _image(value: Any) -> Image.Image:
@@ -337,10 +365,9 @@ def guess_depth_unit(median: float, is_float: bool) -> str:
     return "m" if median < 200 else "cm" if median < 2000 else "mm"
 
 
-def normalise_depth(images: list[Any]) -> tuple[list[Any], DepthInfo]:
-    """Depth images -> 16-bit millimetre PIL images (unchanged when they already are)."""
-    arrays = [img if isinstance(img, np.ndarray) else np.asarray(_image(img)) for img in images]
-    arrays = [a[..., 0] if a.ndim == 3 else a for a in arrays]
+def depth_unit(arrays: list[np.ndarray]) -> tuple[str, bool, float]:
+    """``(unit, guessed, median of the valid raw values)`` of one sample's depth arrays (2-D):
+    ``S23DR_DEPTH_UNIT`` when set, else ``guess_depth_unit`` on every 7th pixel of every view."""
     is_float = any(a.dtype.kind == "f" for a in arrays)
     sample = np.concatenate([a[::7, ::7].ravel() for a in arrays]).astype(np.float64)
     valid = sample[np.isfinite(sample) & (sample > 0)]
@@ -348,39 +375,58 @@ def normalise_depth(images: list[Any]) -> tuple[list[Any], DepthInfo]:
     fixed = os.environ.get(DEPTH_UNIT_ENV, "").strip().lower()
     if fixed and fixed not in DEPTH_SCALE_TO_MM:
         raise DataError(f"{DEPTH_UNIT_ENV}={fixed!r}: expected one of {sorted(DEPTH_SCALE_TO_MM)}")
-    unit = fixed or (guess_depth_unit(median, is_float) if valid.size else "mm")
+    return fixed or (guess_depth_unit(median, is_float) if valid.size else "mm"), not fixed, median
+
+
+def _to_mm(a: np.ndarray, unit: str) -> np.ndarray:
+    """A depth array in ``unit`` -> 16-bit millimetres (non-finite -> 0, clipped to 65 535)."""
+    mm = np.nan_to_num(a.astype(np.float64) * DEPTH_SCALE_TO_MM[unit], nan=0.0, posinf=0.0, neginf=0.0)
+    return np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
+
+
+def depth_mm(arrays: list[np.ndarray]) -> list[np.ndarray]:
+    """One sample's decoded depth arrays, in any unit -> 16-bit millimetre arrays, by the rule of
+    ``normalise_depth`` (what ``Scene.from_row`` applies to the depth of an encoded row)."""
+    arrays = [a[..., 0] if a.ndim == 3 else a for a in arrays]
+    unit = depth_unit(arrays)[0]
+    if unit == "mm" and all(a.dtype == np.uint16 for a in arrays):
+        return arrays
+    return [_to_mm(a, unit) for a in arrays]
+
+
+def normalise_depth(images: list[Any]) -> tuple[list[Any], DepthInfo]:
+    """Depth images -> 16-bit millimetre PIL images (unchanged when they already are)."""
+    arrays = [img if isinstance(img, np.ndarray) else np.asarray(_image(img)) for img in images]
+    arrays = [a[..., 0] if a.ndim == 3 else a for a in arrays]
+    unit, guessed, median = depth_unit(arrays)
+    fixed = not guessed
     pil16 = all(isinstance(img, Image.Image) and img.mode in ("I;16", "I;16L", "I;16B") for img in images)
     kinds = {f"{a.dtype}" for a in arrays}
     src = ("16-bit PNG" if pil16 else ", ".join(sorted(kinds)) + " "
            + ("array" if isinstance(images[0], np.ndarray) else getattr(images[0], "format", None) or "image"))
     if pil16 and unit == "mm":
         return list(images), DepthInfo(src, unit, not fixed, median, False)
-    scale = DEPTH_SCALE_TO_MM[unit]
-    out = []
-    for a in arrays:
-        mm = np.nan_to_num(a.astype(np.float64) * scale, nan=0.0, posinf=0.0, neginf=0.0)
-        out.append(Image.fromarray(np.clip(np.rint(mm), 0, 65535).astype(np.uint16)))
-    return out, DepthInfo(src, unit, not fixed, median, True)
+    return [Image.fromarray(_to_mm(a, unit)) for a in arrays], DepthInfo(src, unit, not fixed, median, True)
 
 
 # --------------------------------------------------------------------------- hub rows
 
-def canonical_row(row: Mapping[str, Any]) -> dict:
+def canonical_row(row: Mapping[str, Any], encoded: bool = False) -> dict:
     """A hub row in canonical form: webdataset-style rows (``__key__``) are mapped like tar
-    samples, column rows get lists for arrays, PIL images for ``{"bytes": ...}`` images and
-    16-bit millimetre depth."""
+    samples, column rows get lists for arrays, PIL images for ``{"bytes": ...}`` images (their
+    bytes with ``encoded``, for PNG / JPEG / WebP) and 16-bit millimetre depth."""
     if "__key__" in row:
         members = {k: v for k, v in row.items() if not k.startswith("__") and v is not None}
         key = str(row["__key__"])
         try:
-            return decode_sample(key, members, str(row.get("__url__", "<hub>")))
+            return decode_sample(key, members, str(row.get("__url__", "<hub>")), encoded)
         except DataError as exc:  # one bad sample must not end the stream
             return error_row(key, members, str(exc))
     out: dict[str, Any] = {}
     try:
         for name, value in row.items():
             if name in IMAGE_FIELDS and isinstance(value, (list, tuple)):
-                out[name] = [_image(v) if v is not None else None for v in value]
+                out[name] = [None if v is None else _decode(v, "png", name, encoded) for v in value]
             elif isinstance(value, (bytes, bytearray, memoryview)):
                 out[name] = bytes(value)
             elif isinstance(value, np.ndarray):
@@ -389,8 +435,9 @@ def canonical_row(row: Mapping[str, Any]) -> dict:
                 out[name] = [v.tolist() if isinstance(v, np.ndarray) else v for v in value]
             else:
                 out[name] = value
-        if out.get("depth") and all(d is not None for d in out["depth"]):
-            out["depth"], _ = normalise_depth(out["depth"])
+        depth = out.get("depth")
+        if depth and all(d is not None for d in depth) and not all(is_encoded(d) for d in depth):
+            out["depth"], _ = normalise_depth(depth)
     except Exception as exc:  # an undecodable column value: an error row, the stream goes on
         key = str(row.get("order_id", "<hub row>"))
         return error_row(key, {}, f"cannot decode hub row {key}: {type(exc).__name__}: {exc}")

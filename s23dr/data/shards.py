@@ -60,12 +60,12 @@ def tar_samples(fileobj: IO[bytes], where: str) -> Iterator[tuple[str, dict[str,
         yield key, sample, problems.pop(key, None)
 
 
-def read_tar(fileobj: IO[bytes], where: str) -> Iterator[dict]:
-    """Canonical rows (or error rows) of one tar stream."""
+def read_tar(fileobj: IO[bytes], where: str, encoded: bool = False) -> Iterator[dict]:
+    """Canonical rows (or error rows) of one tar stream (``encoded``: ``members`` docstring)."""
     for key, members, problem in tar_samples(fileobj, where):
         if problem is None:
             try:
-                yield decode_sample(key, members, where)
+                yield decode_sample(key, members, where, encoded)
                 continue
             except DataError as exc:
                 problem = str(exc)
@@ -74,23 +74,24 @@ def read_tar(fileobj: IO[bytes], where: str) -> Iterator[dict]:
         yield error_row(key, members, problem)
 
 
-def read_parquet(fileobj: IO[bytes] | str, where: str) -> Iterator[dict]:
+def read_parquet(fileobj: IO[bytes] | str, where: str, encoded: bool = False) -> Iterator[dict]:
     """Canonical rows of one parquet file, read a record batch at a time."""
     import pyarrow.parquet as pq
 
     for batch in pq.ParquetFile(fileobj).iter_batches(batch_size=PARQUET_BATCH):
         for row in batch.to_pylist():
-            yield canonical_row(row)
+            yield canonical_row(row, encoded)
 
 
-def read_shard(path: str | os.PathLike) -> Iterator[dict]:
-    """Canonical rows of one local data file (tar shard or parquet)."""
+def read_shard(path: str | os.PathLike, encoded: bool = False) -> Iterator[dict]:
+    """Canonical rows of one local data file (tar shard or parquet); ``encoded``: image files
+    stay bytes (``members`` docstring)."""
     where = os.fspath(path)
     if is_parquet(where):
-        yield from read_parquet(where, where)
+        yield from read_parquet(where, where, encoded)
         return
     with open(where, "rb") as f:
-        yield from read_tar(f, where)
+        yield from read_tar(f, where, encoded)
 
 
 def file_samples(fileobj: IO[bytes], where: str) -> Iterator[tuple[str, dict[str, Any], str | None]]:
