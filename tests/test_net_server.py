@@ -79,3 +79,30 @@ def test_workers_with_a_net_server_give_the_inline_wireframes(synth_row):
         assert np.array_equal(a.wireframe.edges, b.wireframe.edges)
         np.testing.assert_allclose(a.wireframe.vertices, b.wireframe.vertices, atol=1e-5)
     assert any(len(r.wireframe.edges) for r in inline)  # not a comparison of empty solutions
+
+
+def test_script_net_server_flag_runs_the_entry_through_the_server(tmp_path, synth_row):
+    """``script.py --net-server`` on a local source: the run logs the server and its forwards,
+    and writes one row per sample."""
+    import os
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import pyarrow.parquet as pq
+
+    from s23dr.data import write_shards
+
+    repo = Path(__file__).resolve().parents[1]
+    write_shards([synth_row(21), synth_row(22, "2026")], tmp_path / "shards")
+    out = tmp_path / "sub.parquet"
+    proc = subprocess.run([sys.executable, str(repo / "script.py"), "--data", str(tmp_path / "shards"),
+                           "--method", "pointnet-tuned", "--workers", "2", "--net-server", "--output", str(out)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "S23DR_CACHE": str(tmp_path / "cache"), "HF_HUB_OFFLINE": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "net server: the nets run in this process on cpu for 2 workers" in proc.stderr
+    served = re.search(r"net server: (\d+) forwards for (\d+) requests", proc.stderr)
+    assert served and int(served.group(2)) >= 2, proc.stderr[-3000:]
+    assert pq.read_table(out).num_rows == 2
