@@ -8,18 +8,26 @@ the speed ratio and the largest difference of the scores.
 
 ``--gt noisy`` (default) jitters the ground truth by 2 cm, like annotated data.  ``--gt exact``
 keeps it noise-free (level eaves, rakes in the gable walls' planes, clipped gables, at a
-random yaw), like the synthetic data: there most scenes have prisms touching cap to cap and
-``s23dr`` replays the official's booleans (``engine="auto"``).  Its cache of ground-truth
+random yaw), like the synthetic data: there most scenes have prisms touching cap to cap and,
+with manifold3d 3.x, ``s23dr`` replays the official's booleans (``engine="auto"``; with 4.0 it
+takes the analytic engine, the official being exact there).  Its cache of ground-truth
 unions is cleared before every call (timings of a first call) unless ``--warm`` (timings of
 a ground truth scored again, as when tuning).
 
     python benchmarks/bench_metric.py [--scenes 30] [--seed 0] [--repeat 3] [--gt noisy|exact] [--warm]
     python benchmarks/bench_metric.py --sweep 20 [--scenes 10] [--gt exact]   # many predictions per GT
+    python benchmarks/bench_metric.py --gt exact --profile   # + the engine each scene takes, cProfile of s23dr
+
+Each run also prints how many scenes ``engine="auto"`` sends to the exact engine and how many to
+the replica (the replay of the official's manifold3d calls), and the manifold3d release.
 """
 from __future__ import annotations
 
 import argparse
+import cProfile
+import importlib.metadata
 import logging
+import pstats
 import sys
 import time
 from pathlib import Path
@@ -108,6 +116,39 @@ def predict(rng: np.random.Generator, v: np.ndarray, e: np.ndarray) -> tuple[np.
     return pv, np.concatenate([pe, np.array(extra, dtype=int).reshape(-1, 2)])
 
 
+def route(pv: np.ndarray, pe: np.ndarray, gv: np.ndarray, ge: np.ndarray, radius: float = 0.5) -> str:
+    """The engine ``s23dr.metric.edge_iou(engine="auto")`` takes for a scene (or ``"none"``: an
+    empty side or disjoint boxes)."""
+    ends_a, ends_b = metric._edge_endpoints(pv, pe), metric._edge_endpoints(gv, ge)
+    if not len(ends_a[0]) or not len(ends_b[0]):
+        return "none"
+    pa, pb = metric._prisms(*ends_a, radius), metric._prisms(*ends_b, radius)
+    (lo_a, hi_a), (lo_b, hi_b) = metric._bounds(pa), metric._bounds(pb)
+    if np.any(hi_a.max(0) < lo_b.min(0)) or np.any(lo_a.min(0) > hi_b.max(0)):
+        return "none"
+    if hasattr(metric, "_auto_engine"):
+        return metric._auto_engine(ends_a, ends_b, pa, pb, radius)
+    touching = metric._touching_caps(pa) or metric._touching_caps(pb)  # before issue 13 part 3
+    return "replica" if metric._needs_replica(ends_a, ends_b, radius) or touching else "exact"
+
+
+def log_routes(scenes: list[tuple[np.ndarray, ...]]) -> None:
+    """How many scenes take each engine, with the installed manifold3d."""
+    routes = [route(*case) for case in scenes]
+    counts = {k: routes.count(k) for k in ("exact", "replica", "none") if k in routes}
+    log.info("manifold3d %s: auto engine per scene %s (touching caps replayed: %s)",
+             importlib.metadata.version("manifold3d"), counts, getattr(metric, "_coplanar_replay", lambda: True)())
+
+
+def profile(scenes: list[tuple[np.ndarray, ...]], top: int = 20) -> None:
+    """cProfile of ``s23dr.metric.hss`` over the scenes (cold union cache), by own time."""
+    prof = cProfile.Profile()
+    for case in scenes:
+        metric._UNION_CACHE.clear()
+        prof.runcall(hss, *case)
+    pstats.Stats(prof).sort_stats("tottime").print_stats(top)
+
+
 def bench_sweep(args: argparse.Namespace, rng: np.random.Generator, official_hss) -> None:
     """``--sweep K``: per GT, K predictions scored by the official, by ``hss`` and by ``hss_many``."""
     gts = [roof_scene(rng) if args.gt == "noisy" else exact_roof_scene(rng) for _ in range(args.scenes)]
@@ -139,6 +180,10 @@ def bench_sweep(args: argparse.Namespace, rng: np.random.Generator, official_hss
     for name in wall:
         log.info("%-16s %18.4f %18.4f %11.2fx", name, wall[name] / n, cpu[name] / n, wall["official"] / wall[name])
     log.info("max |difference| from the official in (hss, f1, iou): %.2e", worst)
+    flat = [(*p, gv, ge) for (gv, ge), ps in zip(gts, preds) for p in ps]
+    log_routes(flat)
+    if args.profile:
+        profile(flat)
 
 
 def main() -> None:
@@ -151,6 +196,7 @@ def main() -> None:
     parser.add_argument("--sweep", type=int, metavar="K",
                         help="instead: K predictions per GT (a threshold sweep's shape), scored by the official, "
                              "by one s23dr hss call each and by one hss_many per GT")
+    parser.add_argument("--profile", action="store_true", help="also print a cProfile of s23dr over the scenes")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from hoho2025.metric_helper import hss as official_hss
@@ -206,6 +252,9 @@ def main() -> None:
         ratio_wall, ratio_cpu, per_scene.min(), np.median(per_scene),
     )
     log.info("max |difference| in (hss, f1, iou): %.2e", worst)
+    log_routes(scenes)
+    if args.profile:
+        profile(scenes)
 
 
 if __name__ == "__main__":

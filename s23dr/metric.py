@@ -1,6 +1,6 @@
-"""The S23DR HSS metric: the numbers of ``hoho2025.metric_helper.hss``, about 5x faster
-(2-2.5x on noise-free ground truth such as the synthetic data, where it must replay the
-official's mesh booleans).
+"""The S23DR HSS metric: the numbers of ``hoho2025.metric_helper.hss``, about 4-5x faster
+(noisy or noise-free ground truth with manifold3d 4.0; 2-3x on noise-free ground truth with
+manifold3d 3.x, where it must replay the official's mesh booleans).
 
 ``hss(pred_v, pred_e, gt_v, gt_e)`` returns the harmonic mean of the vertex F1 and the
 edge-volume IoU of one scene (see ``docs/hoho_format.md`` §5).  The official scorer turns
@@ -22,16 +22,17 @@ Engines (``engine=``):
 - ``"replica"`` makes the official's manifold3d calls bit for bit (same float32 meshes in
   trimesh's vertex order, same pairwise union cascade, same fallback) without trimesh.
 - ``"auto"`` (default): ``"exact"``, or ``"replica"`` where the official number may not be
-  the exact volume: a side with two identical prisms (manifold3d's cascaded union can lose
-  volume there: ~1e-3 of IoU seen), a side with two prisms touching cap to cap (coplanar caps,
-  opposite outward normals: exact joints such as a gable's rake continued by a level edge,
-  two rakes at an apex, abutting collinear edges; the official's float32 re-import of that
-  side's union then intersects wrongly in about one case in five, by 1e-5 to 1e-1 of IoU)
-  or float32-coarse scenes (far coordinates, tiny edges).
-  Exact (noise-free) ground truth such as the synthetic data has touching caps in about two
-  scenes of three, noisy predictions practically never; the replica caches the ground truth's
-  union (the last ``_UNION_CACHE_SIZE``), so a scene scored against many predictions pays for
-  it once.
+  the exact volume: float32-coarse scenes (far coordinates, tiny edges), and, with a
+  manifold3d release not in ``_REIMPORT_EXACT_RELEASES`` (3.x), a side with two identical
+  prisms (3.5.5's cascaded union loses volume there: ~1e-3 of IoU seen) or with two prisms
+  touching cap to cap (coplanar caps, opposite outward normals: exact joints such as a gable's
+  rake continued by a level edge, two rakes at an apex, abutting collinear edges; 3.5.5
+  re-imports the official's float32 union of that side into a solid of smaller volume, so
+  the intersection comes out low, by 1e-5 to 2e-2 of IoU, in most such scenes).  manifold3d
+  4.0 does neither (``_coplanar_replay``).  Exact (noise-free) ground truth such as the
+  synthetic data has touching caps in nearly every scene, noisy predictions practically
+  never; the replica caches the ground truth's union (the last ``_UNION_CACHE_SIZE``), so a
+  scene scored against many predictions pays for it once.
 
 Official quirks kept on purpose: Hungarian matching on the full distance matrix, then the
 threshold; F1 and IoU clipped to [0, 1]; edges with an index ``>= len(vertices)`` skipped but
@@ -42,6 +43,8 @@ the fallback to pairwise intersections when a union is not a volume.
 """
 from __future__ import annotations
 
+import functools
+import importlib.metadata
 import logging
 import threading
 from collections import OrderedDict
@@ -65,6 +68,9 @@ _NF = _SECTIONS + 2  # faces (and planes) per prism: 6 sides, bottom cap, top ca
 _NV = _SECTIONS  # max vertices of a prism face
 _COPLANAR_ANGLE = 1e-5  # cap planes of two prisms closer than this (rad) ...
 _COPLANAR_DIST = 1e-5  # ... and this (times max(1, |coordinate|)) are coplanar
+# row c: np.argsort(~bits, kind="stable") of the 8 bits of c (least significant first), i.e.
+# the indices of the set bits, then those of the clear ones, each in order
+_TRUE_FIRST = np.array([sorted(range(_NF), key=lambda k: not (c >> k) & 1) for c in range(1 << _NF)], dtype=np.intp)
 
 
 class HSSResult(NamedTuple):
@@ -199,8 +205,10 @@ def _clip_2d(
     idx = np.arange(width)
     valid = idx[None, :] < cnt[:, None]
     s = z.real * line.real[:, None] + z.imag * line.imag[:, None] - off[:, None]
-    nxt = np.where(idx[None, :] + 1 < cnt[:, None], idx[None, :] + 1, 0) + (np.arange(n_rows) * width)[:, None]
-    s_end = s.ravel()[nxt]
+    # values at the end of edge t (vertex t + 1, vertex 0 after the row's last vertex; past it, any)
+    rows, last = np.arange(n_rows), cnt - 1
+    s_end = np.concatenate([s[:, 1:], s[:, :1]], axis=1)
+    s_end[rows, last] = s[:, 0]
     in_e = s_end <= 0
     cross = ((s <= 0) != in_e) & valid
     keep = np.stack([cross, in_e & valid], axis=2).ravel()
@@ -208,14 +216,16 @@ def _clip_2d(
     # slot 1: its end vertex
     vals = np.empty((n_rows, width, 2), dtype=complex)
     labs = np.empty((n_rows, width, 2), dtype=lab.dtype)
-    vals[..., 1] = z.ravel()[nxt]
-    labs[..., 1] = lab.ravel()[nxt]
+    for out, src_ in ((vals, z), (labs, lab)):
+        out[:, :-1, 1] = src_[:, 1:]
+        out[:, -1, 1] = src_[:, 0]
+        out[rows, last, 1] = src_[:, 0]
     ci = np.flatnonzero(cross)
     s_c, z_c = s.ravel()[ci], z.ravel()[ci]
     vals.reshape(-1, 2)[ci, 0] = z_c + (s_c / (s_c - s_end.ravel()[ci])) * (vals.reshape(-1, 2)[ci, 1] - z_c)
     labs.reshape(-1, 2)[ci, 0] = np.where(in_e.ravel()[ci], lab.ravel()[ci], line_label[ci // width])
     src = np.flatnonzero(keep)
-    new_cnt = np.count_nonzero(keep.reshape(n_rows, -1), axis=1)
+    new_cnt = keep.reshape(n_rows, -1).view(np.uint8).sum(axis=1, dtype=np.int64)
     new_width = max(int(new_cnt.max(initial=0)), 1)
     dst = np.arange(len(src)) + np.repeat(np.arange(n_rows) * new_width - (np.cumsum(new_cnt) - new_cnt), new_cnt)
     res_z = np.zeros(n_rows * new_width, dtype=complex)
@@ -311,17 +321,16 @@ def _union_volumes(pa: _Prisms, pb: _Prisms) -> tuple[float, float, float]:
     if len(pi):
         # face f of prism i vs prism j: skip when a plane of j has all of f outside, or when
         # j does not straddle the plane of f
-        n_pairs = len(pi)
-        d_fv = (polys[pi].reshape(n_pairs, -1, 3) @ nrm[pj].transpose(0, 2, 1) - offs[pj][:, None, :]).reshape(
-            n_pairs, _NF, _NV, _NF
-        )
         d_jv = verts[pj] @ nrm[pi].transpose(0, 2, 1) - offs[pi][:, None, :]  # (P, 12, 8)
         straddle = (d_jv > 0).any(axis=1) & (d_jv < 0).any(axis=1)
-        outside = (d_fv > 0).all(axis=2).any(axis=-1)
-        rows_p, rows_f = np.nonzero(straddle & ~outside)
+        rows_p, rows_f = np.nonzero(straddle)
+        # signed distances of the straddled faces' vertices from the planes of j: (R, 6, 8)
+        d_fv = polys[pi[rows_p], rows_f] @ nrm[pj[rows_p]].transpose(0, 2, 1) - offs[pj[rows_p]][:, None, :]
+        inside = ~(d_fv > 0).all(axis=1).any(axis=-1)
+        rows_p, rows_f, d_fv = rows_p[inside], rows_f[inside], d_fv[inside]
         if len(rows_p):
             covered = _covered_areas(
-                pi[rows_p], pj[rows_p], rows_f, d_fv[rows_p, rows_f], uv, counts, nrm, offs, e1, e2, centroid, side, m
+                pi[rows_p], pj[rows_p], rows_f, d_fv, uv, counts, nrm, offs, e1, e2, centroid, side, m
             )
     vols = []
     for variant in (0, 1, 2):
@@ -367,7 +376,7 @@ def _covered_areas(
     owner, clipper, face, lines, line_off, needs, n_needs = (
         x[order] for x in (owner, clipper, face, lines, line_off, needs, n_needs)
     )
-    plane_seq = np.argsort(~needs, axis=1, kind="stable")  # needed planes first
+    plane_seq = _TRUE_FIRST[np.packbits(needs, axis=1, bitorder="little")[:, 0]]  # needed planes first
     seq_lines = np.take_along_axis(lines, plane_seq, axis=1)
     seq_off = np.take_along_axis(line_off, plane_seq, axis=1)
     seq_lab = (plane_seq + _NV).astype(np.int8)
@@ -401,8 +410,8 @@ def _covered_areas(
     nxt = np.where(idx[None, :] + 1 < cnt[:, None], idx[None, :] + 1, 0)
     green = 0.5 * (np.conj(z) * np.take_along_axis(z, nxt, axis=1)).imag * valid
     z_pad = np.where(valid, z, z[:, :1])  # padded by repeating vertex 0
-    box = [z_pad.real.min(axis=1) - 1e-9, z_pad.imag.min(axis=1) - 1e-9]
-    box += [z_pad.real.max(axis=1) + 1e-9, z_pad.imag.max(axis=1) + 1e-9]
+    zx, zy = z_pad.real.copy(), z_pad.imag.copy()
+    box = [zx.min(axis=1) - 1e-9, zy.min(axis=1) - 1e-9, zx.max(axis=1) + 1e-9, zy.max(axis=1) + 1e-9]
     # active lines of each polygon (those its edges lie on); the face's own edge lines are never
     # needed, every polygon being inside the face; void lines pad the lists
     is_line = valid & (lab >= _NV)
@@ -410,10 +419,12 @@ def _covered_areas(
     present[np.nonzero(is_line)[0], lab[is_line] - _NV] = True
     n_act = present.sum(axis=1)
     n_a = max(int(n_act.max(initial=0)), 1)
-    act_q = np.argsort(~present, axis=1, kind="stable")[:, :n_a]
+    act_q = _TRUE_FIRST[np.packbits(present, axis=1, bitorder="little")[:, 0]][:, :n_a]
     act_ok = np.arange(n_a)[None, :] < n_act[:, None]
     act_lines = np.where(act_ok, np.take_along_axis(lines, act_q, axis=1), 0.0)  # (N, A) complex
     act_off = np.where(act_ok, np.take_along_axis(line_off, act_q, axis=1), 1.0)
+    ax, ay = act_lines.real.copy(), act_lines.imag.copy()
+    on_face_edge = lab < _NV  # edges on the face's own boundary (the tie rule below)
     # pairs of polygons (rows a != b) in the same face with overlapping boxes
     good = np.flatnonzero(cnt >= 3)
     by_face = good[np.argsort(face_id[good], kind="stable")]
@@ -446,17 +457,23 @@ def _covered_areas(
             if n_l == 0:  # polygon b is the whole face: every edge of a is covered entirely
                 g_lo, g_hi = np.zeros((len(g_a), n_v)), np.ones((len(g_a), n_v))
             else:
-                vtx = np.take(z_pad, g_a, axis=0)[:, :n_v, None]  # (G, V, 1)
-                lin = np.take(act_lines, g_b, axis=0)[:, None, :n_l]  # (G, 1, L)
-                s0 = vtx.real * lin.real + vtx.imag * lin.imag - np.take(act_off, g_b, axis=0)[:, None, :n_l]
-                s1 = np.concatenate([s0[:, 1:], s0[:, :1]], axis=1)
-                out0, out1 = s0 > 0, s1 > 0
+                # signed distances (L, G, V) of a's vertices from b's lines (lines first: the
+                # reductions over them are then elementwise)
+                vx, vy = np.take(zx, g_a, axis=0)[None, :, :n_v], np.take(zy, g_a, axis=0)[None, :, :n_v]
+                lx, ly = np.take(ax, g_b, axis=0)[:, :n_l].T[..., None], np.take(ay, g_b, axis=0)[:, :n_l].T[..., None]
+                s0 = lx * vx
+                s0 += ly * vy
+                s0 -= np.take(act_off, g_b, axis=0)[:, :n_l].T[..., None]
+                s1 = np.concatenate([s0[..., 1:], s0[..., :1]], axis=2)
                 tc = s0 / (s0 - s1)
-                g_lo = np.where(out0, np.where(out1, 2.0, tc), 0.0).max(axis=2)
-                g_hi = np.where(out1 & ~out0, tc, 1.0).min(axis=2)
+                # a line with the start outside raises the start to the crossing, one with the end
+                # outside lowers the end; with both ends outside one line, the start passes the end
+                # (tc > 1 or +inf) or the end the start (tc < 0): the edge is dropped below
+                g_lo = np.where(s0 > 0, tc, 0.0).max(axis=0)
+                g_hi = np.where(s1 > 0, tc, 1.0).min(axis=0)
             k_a, k_b = np.take(clipper, g_a), np.take(clipper, g_b)
             ok = (g_hi > g_lo) & (idx[None, :n_v] < np.take(cnt, g_a)[:, None])
-            ok &= ~((np.take(lab, g_a, axis=0)[:, :n_v] < _NV) & (k_b > k_a)[:, None])  # face-boundary tie rule
+            ok &= ~(np.take(on_face_edge, g_a, axis=0)[:, :n_v] & (k_b > k_a)[:, None])  # face-boundary tie rule
             rr, tt = np.nonzero(ok)
             q_edge.append(g_a[rr] * width + tt)
             e_lo.append(g_lo[rr, tt])
@@ -634,11 +651,12 @@ def _has_duplicate_prisms(p1: np.ndarray, p2: np.ndarray) -> bool:
 def _needs_replica(ends_a: tuple[np.ndarray, np.ndarray], ends_b: tuple[np.ndarray, np.ndarray], radius: float) -> bool:
     """Whether the official's number may differ from the exact volumes by more than ~1e-5.
 
-    That happens when manifold3d mis-unions identical prisms (duplicate edges), and where the
-    official's float32 meshes are coarse: coordinates far from the origin (float32 step
-    ``>= 2e-4 * radius``) or a side whose total edge length is under ``1e5`` float32 steps.
+    That happens where manifold3d 3.x mis-unions identical prisms (duplicate edges; not 4.0:
+    ``_coplanar_replay``), and where the official's float32 meshes are coarse: coordinates far
+    from the origin (float32 step ``>= 2e-4 * radius``) or a side whose total edge length is
+    under ``1e5`` float32 steps.
     """
-    if _has_duplicate_prisms(*ends_a) or _has_duplicate_prisms(*ends_b):
+    if _coplanar_replay() and (_has_duplicate_prisms(*ends_a) or _has_duplicate_prisms(*ends_b)):
         return True
     coords = np.concatenate([*ends_a, *ends_b])
     step = float(np.spacing(np.float32(np.abs(coords).max())))
@@ -657,8 +675,9 @@ def _touching_caps(pr: _Prisms) -> bool:
     Collinear edges that abut touch the same way.  manifold3d's union of such a side, rounded
     to float32 and re-imported by the official for the intersection, loses or misplaces volume
     near the joint in roughly one case in five (IoU off by 1e-5 to 1e-1; on some ground truths
-    against almost any prediction, on others only against some).  Caps on the same side of
-    their plane were never seen to go wrong; noisy predictions have no such joints.
+    against almost any prediction, on others only against some) with manifold3d 3.x; 4.0
+    gets them right (``_coplanar_replay``).  Caps on the same side of their plane were never
+    seen to go wrong; noisy predictions have no such joints.
     """
     m = len(pr.centre)
     if m < 2:
@@ -681,6 +700,36 @@ def _touching_caps(pr: _Prisms) -> bool:
     hit &= np.abs(off[i][:, :, None] + off[j][:, None, :]) < _COPLANAR_DIST * scale  # ... one plane
     hit &= apart <= (reach[i] + reach[j])[:, None, None] * (1 + 1e-9)
     return bool(hit.any())
+
+
+# manifold3d releases (major, minor) on which the official was checked to give the exact volumes
+# where a side has touching caps or identical prisms (to ~4e-7 of IoU, where 3.5.5 misses by up
+# to 2e-2): ``tests/test_metric.py::test_coplanar_cases_exact``.  Other releases replay them.
+_REIMPORT_EXACT_RELEASES = frozenset({(4, 0)})
+
+
+@functools.lru_cache(maxsize=1)
+def _coplanar_replay() -> bool:
+    """Whether, with the installed manifold3d, a side with touching caps or identical prisms
+    (coplanar faces) must send the scene to the replica.
+
+    manifold3d 3.x (3.5.5 seen) re-imports the official's float32 union mesh of a side with
+    touching caps into a solid of smaller volume (the mesh's own volume is right; the solid
+    loses 1e-5 to 1e-3 of it near the joints), so the official's intersection, and IoU, come
+    out low by up to ~2e-2; its cascaded union of identical prisms loses volume (~1e-3 of
+    IoU).  On 4.0 neither happens and the official equals the exact volumes.  A release not
+    validated (or none found) replays, as before; float32-coarse scenes replay on any release.
+    """
+    try:
+        version = importlib.metadata.version("manifold3d")
+    except importlib.metadata.PackageNotFoundError:
+        return True
+    parts = version.split(".")
+    try:
+        release = (int(parts[0]), int(parts[1]))
+    except (IndexError, ValueError):
+        return True
+    return release not in _REIMPORT_EXACT_RELEASES
 
 
 class _Union(NamedTuple):
@@ -718,6 +767,20 @@ def _side_union(ends: tuple[np.ndarray, np.ndarray], radius: float, cache: bool 
     return result
 
 
+def _auto_engine(
+    ends_a: tuple[np.ndarray, np.ndarray], ends_b: tuple[np.ndarray, np.ndarray], pa: _Prisms, pb: _Prisms,
+    radius: float,
+) -> str:
+    """The engine ``auto`` takes for two non-empty sides: ``"replica"`` where the official's
+    number may not be the exact volumes (``_needs_replica``; touching caps where
+    ``_coplanar_replay``), else ``"exact"``."""
+    if _needs_replica(ends_a, ends_b, radius):
+        return "replica"
+    if _coplanar_replay() and (_touching_caps(pa) or _touching_caps(pb)):
+        return "replica"
+    return "exact"
+
+
 # ----------------------------------------------------------------------------- public API
 
 
@@ -728,8 +791,8 @@ def edge_iou(
 
     ``engine``: ``"exact"`` (analytic volumes), ``"replica"`` (the official's manifold3d calls,
     bit for bit) or ``"auto"``: exact, except the replica where the official number may not be
-    the exact volume (identical prisms or prisms touching cap to cap on one side, float32-coarse
-    scenes; see ``_needs_replica`` and ``_touching_caps``).
+    the exact volume (float32-coarse scenes; with manifold3d 3.x also identical prisms or prisms
+    touching cap to cap on one side; see ``_auto_engine``).
     """
     if len(pred_edges) == 0 or len(gt_edges) == 0:
         return 0.0
@@ -744,8 +807,7 @@ def edge_iou(
     if np.any(a_max < b_min) or np.any(a_min > b_max):
         return 0.0
     if engine == "auto":
-        replica = _needs_replica(ends_a, ends_b, radius) or _touching_caps(pa) or _touching_caps(pb)
-        engine = "replica" if replica else "exact"
+        engine = _auto_engine(ends_a, ends_b, pa, pb, radius)
     if engine == "exact":
         return _iou_exact(pa, pb)
     if engine == "replica":
@@ -851,7 +913,8 @@ class GTCache:
             return 0.0
         engine = self.engine
         if engine == "auto":
-            engine = "replica" if self._needs_replica(ends_a) or _touching_caps(pa) or self.touching() else "exact"
+            replica = self._needs_replica(ends_a) or (_coplanar_replay() and (_touching_caps(pa) or self.touching()))
+            engine = "replica" if replica else "exact"
         if engine == "exact":
             return _iou_exact(pa, self.prisms)
         if engine == "replica":
@@ -860,7 +923,7 @@ class GTCache:
 
     def _needs_replica(self, ends_a: tuple[np.ndarray, np.ndarray]) -> bool:
         """``_needs_replica(ends_a, gt ends, radius)`` from the cached GT terms."""
-        if _has_duplicate_prisms(*ends_a) or self.duplicate:
+        if _coplanar_replay() and (self.duplicate or _has_duplicate_prisms(*ends_a)):
             return True
         step = float(np.spacing(np.float32(max(float(np.abs(np.concatenate(ends_a)).max()), self.abs_max))))
         total = min(float(np.linalg.norm(ends_a[1] - ends_a[0], axis=1).sum()), self.total_length)

@@ -4,10 +4,12 @@ Generated cases (fixed seeds) cover typical roof scenes, random scenes, empty si
 duplicate vertices and edges, zero-length edges, out-of-range and negative indices, disjoint
 scenes, collinear overlapping edges, axis-aligned edges, identical scenes, scenes with 60+
 edges, float32-coarse scenes (tiny edges, far coordinates), realistic predictions against
-exact (synthetic-like) ground truth and small joints whose prisms touch cap to cap.
+exact (synthetic-like) ground truth and small joints whose prisms touch cap to cap, and
+136 noise-free cases with touching caps or repeated edges where, on the manifold3d releases
+that ``auto`` trusts there, the exact engine alone must match the official.
 ``tests/data/metric_regression.npz`` holds baseline predictions on synthetic validation scenes
-where the exact engine alone missed the official by up to 1.2e-4.  Known values are checked by
-hand without the oracle.
+where the exact engine alone missed the official (with manifold3d 3.5.5) by up to 1.2e-4.
+Known values are checked by hand without the oracle.
 """
 from __future__ import annotations
 
@@ -21,7 +23,9 @@ import pytest
 
 from s23dr.metric import (
     HSSResult,
+    _coplanar_replay,
     _edge_endpoints,
+    _has_duplicate_prisms,
     _prisms,
     _touching_caps,
     aggregate,
@@ -502,11 +506,14 @@ def _regression() -> dict[str, tuple[Case, tuple[float, float, float]]]:
 @pytest.mark.parametrize("name", sorted(_regression()))
 def test_regression_synth_val(name: str) -> None:
     """Baseline predictions where the official's union of the exact GT (prisms touching cap to
-    cap) re-imported in float32 intersects wrongly: ``auto`` must take the replica there."""
+    cap) re-imported in float32 intersects wrongly with manifold3d 3.5.5: ``auto`` must take the
+    replica there (on 4.0 the official gives the exact volumes and ``auto`` the exact engine)."""
     case, stored = _regression()[name]
     try:
         expect: Score = _official(*case)
-    except pytest.skip.Exception:  # no oracle: the values it gave
+    except pytest.skip.Exception:  # no oracle: the values it gave with manifold3d 3.5.5
+        if not _coplanar_replay():
+            pytest.skip("stored official values are manifold3d 3.5.5's; this manifold3d gives the exact ones")
         expect = stored
     assert _touching_caps(_prisms(*_edge_endpoints(case[2], case[3]), 0.5))
     diff = float(np.max(np.abs(np.subtract(_ours(*case), expect))))
@@ -530,6 +537,55 @@ def test_touching_caps_screen() -> None:
     assert not touching(c, c + 3 * u + up, c + 2 * u)  # rake + level edge on one side
     assert not touching(c, c + 3 * u + up + [0.01, 0, 0], c - 2 * u + [0, 0.02, 0.01])  # noisy
     assert not touching(c, c + 3 * u + up, c + 2 * np.cross(up, u))  # a corner
+
+
+def _coplanar_cases(rng: np.random.Generator) -> list[tuple[str, Case]]:
+    """Noise-free, CAD-like scenes with touching caps and identical prisms, where manifold3d
+    3.x made the official miss the exact volumes: realistic predictions against exact roofs,
+    exact roofs against exact subsets of themselves (both sides touching), small exact joints,
+    and predictions with repeated (and reversed) edges against exact or noisy ground truth."""
+    out: list[tuple[str, Case]] = []
+    for i in range(40):
+        gv, ge = exact_roof(rng, 1 + i % 3)
+        out.append(("realistic", (*realistic_prediction(rng, gv, ge), gv, ge)))
+    for i in range(30):
+        gv, ge = exact_roof(rng, 1 + i % 2)
+        keep = rng.random(len(ge)) > 0.25
+        keep[0] = True
+        out.append(("exact_subset", (gv, ge[keep], gv, ge) if i % 2 else (gv, ge, gv, ge[keep])))
+    out += [("joint", case) for case in _cases_touching_caps(rng)]
+    for i in range(30):
+        gv, ge = exact_roof(rng, 1 + i % 3) if i % 2 else roof_scene(rng, 2)
+        pv, pe = realistic_prediction(rng, gv, ge)
+        rep = pe[rng.integers(len(pe), size=int(rng.integers(1, 5)))]
+        pe = np.concatenate([pe, rep[:, ::-1] if i % 3 else rep])
+        ge = np.concatenate([ge, ge[rng.integers(len(ge), size=i % 3)]])
+        out.append(("repeated", (pv, pe, gv, ge) if i % 4 else (gv, ge, pv, pe)))
+    return out
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_coplanar_cases_exact() -> None:
+    """136 noise-free cases with touching caps or identical prisms: ``auto`` within 1e-4 of the
+    official; where the installed manifold3d is a release validated not to need the replica
+    there (``_coplanar_replay() is False``), the exact engine alone is within 1e-5 too."""
+    pytest.importorskip("hoho2025.metric_helper")
+    cases = _coplanar_cases(np.random.default_rng(4242))
+    worst = {"auto": 0.0, "exact": 0.0}
+    n_touch = n_dup = 0
+    for name, case in cases:
+        expect = _official(*case)
+        ends = [_edge_endpoints(*case[:2]), _edge_endpoints(*case[2:])]
+        n_touch += any(_touching_caps(_prisms(*e, 0.5)) for e in ends if len(e[0]))
+        n_dup += any(_has_duplicate_prisms(*e) for e in ends)
+        engines = ("auto",) if _coplanar_replay() else ("auto", "exact")
+        for engine in engines:
+            got = _ours(*case, engine=engine)
+            diff = float(np.max(np.abs(np.subtract(got, expect))))
+            worst[engine] = max(worst[engine], diff)
+            assert diff <= (TOL if engine == "auto" else 1e-5), f"{engine} {name}: ours {got} vs official {expect}"
+    assert len(cases) >= 130 and n_touch >= 80 and n_dup >= 30, (len(cases), n_touch, n_dup)
+    print(f"coplanar: {len(cases)} cases ({n_touch} touching, {n_dup} duplicates), max |diff| {worst}")
 
 
 def test_torch_and_list_inputs() -> None:

@@ -34,7 +34,11 @@ def test_hss_many_on_noise_free_gt_equals_hss_and_reuses_the_gt_side(monkeypatch
     rng = np.random.default_rng(7)
     gv, ge = exact_roof(rng, 4)
     preds = [realistic_prediction(rng, gv, ge) for _ in range(6)] + [(gv, ge), (np.zeros((0, 3)), np.zeros((0, 2)))]
+    assert GTCache(gv, ge).touching()  # noise-free GT: touching caps
     ref = [hss(v, e, gv, ge) for v, e in preds]
+    assert np.allclose(np.array(hss_many(preds, gv, ge)), np.array(ref), rtol=0, atol=1e-9)
+    # the replica (auto's path there on manifold3d releases that need it) reuses the GT union
+    ref = [hss(v, e, gv, ge, engine="replica") for v, e in preds]
     calls = {"from_mesh": 0}
     real = metric._from_mesh
 
@@ -43,8 +47,6 @@ def test_hss_many_on_noise_free_gt_equals_hss_and_reuses_the_gt_side(monkeypatch
         return real(mesh)
 
     monkeypatch.setattr(metric, "_from_mesh", counting)
-    got = hss_many(preds, gv, ge)
+    got = hss_many(preds, gv, ge, engine="replica")
     assert np.allclose(np.array(got), np.array(ref), rtol=0, atol=1e-9)
-    cache = GTCache(gv, ge)
-    assert cache.touching()  # noise-free GT: the replica path, where the GT union is reused
     assert calls["from_mesh"] == (len(preds) - 1) + 1  # one re-import per prediction, the GT's once
