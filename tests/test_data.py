@@ -135,6 +135,14 @@ def test_local_folder_glob_and_file(tmp_path):
     assert len(data.list_shards(folder)) == 4
 
 
+def test_a_folder_inside_a_cache_folder_is_read_but_a_cache_folder_inside_it_is_not(tmp_path):
+    """The demo lives in ~/.cache/s23dr/demo; a downloaded repo holds huggingface_hub's .cache/."""
+    root = tmp_path / ".cache" / "s23dr" / "demo"
+    data.write_shards(rows()[:2], root / "shards", shard_size=1)
+    data.write_shards(rows()[2:], root / ".cache" / "huggingface" / "download", shard_size=1)
+    assert [r["order_id"] for r in data.iter_rows(root)] == [r["order_id"] for r in rows()[:2]]
+
+
 def test_competition_layout(tmp_path):
     root = tmp_path / "data"
     rs = [tiny_row("2026", seed=10 + i, n_points=60, order_id=f"scene{i}") for i in range(5)]

@@ -132,8 +132,14 @@ def resolve(source: str | os.PathLike = COMPETITION_DATA, split: str | None = No
         named = {s for f in files if (s := split_of(rel[f])) in EXCLUSIVE_SPLITS}
         if len(named) > 1:
             raise several_splits_error(text, named)
-    log.info("source %s: %s, %d files%s", text, kind, len(files), f" (split {split})" if split else "")
+    said = (text, kind, len(files), split)
+    if said not in _SAID:  # once per process: a source is resolved by every reader of it
+        _SAID.add(said)
+        log.info("source %s: %s, %d files%s", text, kind, len(files), f" (split {split})" if split else "")
     return Source(kind, text, tuple(files), split)
+
+
+_SAID: set[tuple] = set()
 
 
 def list_shards(source: str | os.PathLike = COMPETITION_DATA, split: str | None = None) -> list[Path]:
@@ -155,7 +161,9 @@ def _is_data_file(path: Path) -> bool:
 
 
 def _files_under(root: Path) -> list[Path]:
-    return sorted((p for p in root.rglob("*") if _is_data_file(p) and ".cache" not in p.parts),
+    """Data files below ``root``, not those in a ``.cache`` folder below it (``huggingface_hub``'s
+    metadata of a downloaded repo); ``root`` itself may lie in one (``~/.cache/s23dr/demo``)."""
+    return sorted((p for p in root.rglob("*") if _is_data_file(p) and ".cache" not in p.relative_to(root).parts),
                   key=natural_key)
 
 
@@ -177,6 +185,9 @@ def _competition_order(root: Path, files: list[Path]) -> tuple[list[Path], str]:
     if groups["other"]:
         log.warning("%s: %d files are neither public nor private; read after them: %s",
                     root, len(groups["other"]), [str(p) for p in groups["other"]])
-    log.info("%s: competition layout, %d public + %d private files", root,
-             len(groups["public"]), len(groups["private"]))
+    said = (str(root), len(groups["public"]), len(groups["private"]))
+    if said not in _SAID:
+        _SAID.add(said)
+        log.info("%s: competition layout, %d public + %d private files", root,
+                 len(groups["public"]), len(groups["private"]))
     return groups["public"] + groups["private"] + groups["other"], "competition"
