@@ -77,6 +77,8 @@ class NetServer:
         self.cfg = cfg
         self.requests = ctx.Queue()
         self.replies = tuple(ctx.Queue() for _ in range(max(1, n_workers)))
+        for q in self.replies:  # a reply to a killed worker is never read: exiting must not wait on it
+            q.cancel_join_thread()
         self.counter = ctx.Value("i", 0)
         self.stats = ServerStats()
         self._nets: dict[str, tuple[Any, Any]] = {}
