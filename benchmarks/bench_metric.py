@@ -19,7 +19,8 @@ a ground truth scored again, as when tuning).
     python benchmarks/bench_metric.py --gt exact --profile   # + the engine each scene takes, cProfile of s23dr
 
 Each run also prints how many scenes ``engine="auto"`` sends to the exact engine and how many to
-the replica (the replay of the official's manifold3d calls), and the manifold3d release.
+the replica (the replay of the official's manifold3d calls), the manifold3d release, and whether
+the exact engine ran compiled (numba) or as numpy (``S23DR_NUMBA=0 python benchmarks/...``).
 """
 from __future__ import annotations
 
@@ -138,6 +139,9 @@ def log_routes(scenes: list[tuple[np.ndarray, ...]]) -> None:
     counts = {k: routes.count(k) for k in ("exact", "replica", "none") if k in routes}
     log.info("manifold3d %s: auto engine per scene %s (touching caps replayed: %s)",
              importlib.metadata.version("manifold3d"), counts, getattr(metric, "_coplanar_replay", lambda: True)())
+    union = getattr(metric, "prism_union", None)  # the compiled exact engine (issue 13)
+    log.info("exact engine: %s", f"compiled (numba {importlib.metadata.version('numba')})"
+             if union is not None and union.AVAILABLE else "numpy")
 
 
 def profile(scenes: list[tuple[np.ndarray, ...]], top: int = 20) -> None:

@@ -1,6 +1,7 @@
-"""The S23DR HSS metric: the numbers of ``hoho2025.metric_helper.hss``, about 4-5x faster
-(noisy or noise-free ground truth with manifold3d 4.0; 2-3x on noise-free ground truth with
-manifold3d 3.x, where it must replay the official's mesh booleans).
+"""The S23DR HSS metric: the numbers of ``hoho2025.metric_helper.hss``, about 30x faster with
+the compiled analytic engine (noisy or noise-free ground truth with manifold3d 4.0; 5x with the
+numpy engine, where numba is missing; ~2x on noise-free ground truth with manifold3d 3.x, where
+it must replay the official's mesh booleans).
 
 ``hss(pred_v, pred_e, gt_v, gt_e)`` returns the harmonic mean of the vertex F1 and the
 edge-volume IoU of one scene (see ``docs/hoho_format.md`` §5).  The official scorer turns
@@ -18,7 +19,9 @@ Engines (``engine=``):
   polygons' edges (Liang-Barsky clips, merged as 1D intervals).  Exact coincidences
   (duplicate or collinear edges, shared caps) are resolved by scaling every prism about its
   centre by a distinct ``1 + O(1e-9)`` (a simulation of simplicity).  It agrees with the
-  official to ~1e-6 (the official rounds its meshes to float32).
+  official to ~1e-6 (the official rounds its meshes to float32).  It runs compiled
+  (``s23dr.prism_union``, numba: one loop over the faces) and falls back to the vectorised
+  numpy version here (``_union_volumes_numpy``, the compiled one's reference in the tests).
 - ``"replica"`` makes the official's manifold3d calls bit for bit (same float32 meshes in
   trimesh's vertex order, same pairwise union cascade, same fallback) without trimesh.
 - ``"auto"`` (default): ``"exact"``, or ``"replica"`` where the official number may not be
@@ -53,6 +56,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+
+from . import prism_union
 
 log = logging.getLogger(__name__)
 
@@ -277,7 +282,22 @@ def _segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.nda
 
 
 def _union_volumes(pa: _Prisms, pb: _Prisms) -> tuple[float, float, float]:
-    """Exact volumes ``(|A|, |B|, |A u B|)`` of the unions of two sets of convex prisms.
+    """Exact volumes ``(|A|, |B|, |A u B|)`` of the unions of two sets of convex prisms: the
+    compiled kernel (``s23dr.prism_union``), or the numpy engine where numba is missing."""
+    if prism_union.AVAILABLE:
+        side = np.r_[np.zeros(len(pa.centre), dtype=np.int64), np.ones(len(pb.centre), dtype=np.int64)]
+        vols = prism_union.union_volumes(
+            np.concatenate([pa.bottom, pb.bottom]), np.concatenate([pa.top, pb.top]),
+            np.concatenate([pa.centre, pb.centre]), side, _PERTURB,
+        )
+        if vols is not None:
+            return vols
+    return _union_volumes_numpy(pa, pb)
+
+
+def _union_volumes_numpy(pa: _Prisms, pb: _Prisms) -> tuple[float, float, float]:
+    """Exact volumes ``(|A|, |B|, |A u B|)`` of the unions of two sets of convex prisms
+    (vectorised numpy; the reference of ``s23dr.prism_union``).
 
     ``V = 1/3 sum_faces h_f (area_f - covered_f)`` with ``h_f = n_f . (o_f - origin)``; the
     covered part of face ``f`` is the union of its intersections with the other prisms.
