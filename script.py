@@ -298,8 +298,9 @@ def _make_plan(args: argparse.Namespace, params_path: Path | None, method: str, 
         return Plan("local", args.data, (args.output or Path("submission.parquet"),), method, fallback,
                     workers, args.time_limit, args.limit, args.split, args.revision, args.trust_remote_code)
     folder = make_demo(Demo())
-    return Plan("demo", str(folder), (args.output or folder / "submission.parquet",), method, fallback,
-                workers, args.time_limit, args.limit)
+    # beside the demo set, not in it: a parquet in the folder would be read as data by the next run
+    output = args.output or folder.with_name(f"{folder.name}-submission.parquet")
+    return Plan("demo", str(folder), (output,), method, fallback, workers, args.time_limit, args.limit)
 
 
 # --------------------------------------------------------------------------- running

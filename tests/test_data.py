@@ -175,6 +175,34 @@ def test_natural_shard_order_and_split_filter(tmp_path):
     assert [r["order_id"] for r in data.iter_rows(tmp_path / "validation")] == [rows()[2]["order_id"]]
 
 
+def _plain_tar(path) -> None:
+    """A tar shard written with the standard library (one member; resolve() does not open it)."""
+    with tarfile.open(path, "w") as tar:
+        info = tarfile.TarInfo("scene0.order_id.txt")
+        info.size = 6
+        tar.addfile(info, io.BytesIO(b"scene0"))
+
+
+def test_mixed_formats_read_the_more_common_one(tmp_path, caplog):
+    """A folder (or glob) holding tar shards and parquet files reads the more common format, as
+    ``datasets`` does, and names the others: e.g. a submission written into the data folder."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    for name in ("shard-00000.tar", "shard-00001.tar"):
+        _plain_tar(tmp_path / name)
+    pq.write_table(pa.table({"order_id": ["scene0"], "wf_vertices": [[[0.0, 0.0, 0.0]]]}),
+                   tmp_path / "submission.parquet")
+    with caplog.at_level("WARNING", logger="s23dr.data"):
+        src = data.resolve(tmp_path)
+    assert [p.name for p in src.files] == ["shard-00000.tar", "shard-00001.tar"]
+    assert "not read: " in caplog.text and "submission.parquet" in caplog.text
+    assert [p.name for p in data.resolve(f"{tmp_path}/*").files] == ["shard-00000.tar", "shard-00001.tar"]
+    for i in (1, 2):  # now parquet files are the more common format
+        pq.write_table(pa.table({"order_id": [f"s{i}"]}), tmp_path / f"part-{i}.parquet")
+    assert [p.name for p in data.resolve(tmp_path).files] == ["part-1.parquet", "part-2.parquet", "submission.parquet"]
+
+
 @pytest.mark.parametrize("source,message", [
     ("empty", "no .tar or .parquet files under"),
     ("nonexistent/sub/dir", "does not exist"),

@@ -77,6 +77,24 @@ def test_local_run_one_row_per_sample_in_order_and_a_corrupt_row(tmp_path):
     assert line.split()[1:3] == ["4", "0.7500"]
 
 
+@pytest.mark.slow
+def test_readme_first_command_twice(tmp_path):
+    """``python script.py`` (the README's first command) on a fresh cache, then again: the demo
+    set is made once, each run predicts and scores its 8 scenes, and the submission lands beside
+    the set, not in it (where the next run read it as 8 more, unreadable, rows)."""
+    env = {**os.environ, "S23DR_CACHE": str(tmp_path / "cache")}
+    for attempt in range(2):
+        proc = subprocess.run([sys.executable, str(SCRIPT)], capture_output=True, text=True, timeout=600,
+                              cwd=tmp_path, env=env)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        line = next(l for l in proc.stdout.splitlines() if l.startswith("pointnet-tuned"))
+        assert line.split()[1] == "8", proc.stdout
+        assert "could not be read" not in proc.stderr
+    (folder,) = [p for p in (tmp_path / "cache").iterdir() if p.is_dir()]
+    assert sorted(p.name for p in folder.iterdir()) == ["DONE", "shard-00000.tar", "shard-00001.tar"]
+    assert pq.read_table(folder.with_name(f"{folder.name}-submission.parquet")).num_rows == 8
+
+
 def test_competition_mode_reads_public_then_private_and_writes_every_filename(tmp_path):
     data_dir = tmp_path / "data"
     public, private = rows([0, 1]), rows([2, 3, 4])

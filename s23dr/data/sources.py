@@ -105,7 +105,7 @@ def resolve(source: str | os.PathLike = COMPETITION_DATA, split: str | None = No
         files = _files_under(path) if path.is_dir() else [path]
         kind = "local"
         if path.is_dir():
-            files, kind = _competition_order(path, files)
+            files, kind = _competition_order(path, _one_format(text, files))
     elif any(c in text for c in "*?["):
         static = re.split(r"[*?[]", text, maxsplit=1)[0]
         base = Path(os.path.dirname(static) or ".")
@@ -113,6 +113,7 @@ def resolve(source: str | os.PathLike = COMPETITION_DATA, split: str | None = No
                        key=natural_key)
         if not files:
             raise DataError(f"no .tar or .parquet files match {text!r}")
+        files = _one_format(text, files)
         kind = "local"
     elif is_hub_id(text):
         return Source("hub", text, split=split)
@@ -158,6 +159,22 @@ def natural_key(path: Any) -> list[Any]:
 
 def _is_data_file(path: Path) -> bool:
     return path.is_file() and path.name.endswith(DATA_SUFFIXES) and not path.name.startswith(".")
+
+
+def _one_format(ref: str, files: list[Path]) -> list[Path]:
+    """The files of the more common format where a folder or glob holds both tar shards and
+    parquet files (ties: the shards), as ``datasets`` infers one builder from the most common
+    extension; a warning names the others (e.g. a submission written into the data folder)."""
+    tables = [f for f in files if f.name.endswith(".parquet")]
+    shards = [f for f in files if not f.name.endswith(".parquet")]
+    if not tables or not shards:
+        return files
+    keep, drop = (shards, tables) if len(shards) >= len(tables) else (tables, shards)
+    log.warning("%s holds %d tar shards and %d parquet files: reading the %s only (the more common format, "
+                "as datasets does); not read: %s", ref, len(shards), len(tables),
+                "tar shards" if keep is shards else "parquet files", ", ".join(str(f) for f in drop[:5])
+                + (f" and {len(drop) - 5} more" if len(drop) > 5 else ""))
+    return keep
 
 
 def _files_under(root: Path) -> list[Path]:
