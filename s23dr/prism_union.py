@@ -236,7 +236,7 @@ def _kernel(bottom, top, centre, side, perturb, max_vertices):
                 rad[i] = d
         rad[i] *= 1 + 1e-9
     nbr_start = np.zeros(m + 1, dtype=np.int64)
-    nbr = np.empty(m * m, dtype=np.int64)
+    nbr = np.empty(16 * m + 16, dtype=np.int64)  # grown below: a prism meets ~6 others
     n_nbr = 0
     for i in range(m):
         for j in range(m):
@@ -248,6 +248,10 @@ def _kernel(bottom, top, centre, side, perturb, max_vertices):
                     ok = False
                     break
             if ok and _segment_distance(ax0[i], ax1[i], ax0[j], ax1[j]) <= rad[i] + rad[j]:
+                if n_nbr == nbr.shape[0]:
+                    grown = np.empty(2 * n_nbr, dtype=np.int64)
+                    grown[:n_nbr] = nbr
+                    nbr = grown
                 nbr[n_nbr] = j
                 n_nbr += 1
         nbr_start[i + 1] = n_nbr

@@ -55,6 +55,18 @@ def test_matches_numpy_engine() -> None:
     print(f"prism_union: {n} cases, largest relative difference {worst:.1e}")
 
 
+def test_dense_scene() -> None:
+    """59 edges per side in a 3 m box: every prism meets nearly every other (the neighbour list
+    outgrows its first allocation); the volumes still match the numpy engine's."""
+    rng = np.random.default_rng(1)
+    v = rng.uniform(0, 3, (40, 3))
+    e = rng.integers(0, 40, (60, 2))
+    e = e[e[:, 0] != e[:, 1]]
+    pa, pb = _sides((v, e, v + 0.05, e))
+    got, ref = _compiled(pa, pb), metric._union_volumes_numpy(pa, pb)
+    assert np.allclose(got, ref, rtol=1e-9, atol=0)
+
+
 def test_scorer_takes_the_compiled_engine() -> None:
     """``metric._union_volumes`` gives the kernel's volumes, and they make the exact IoU."""
     pa, pb = _sides(make_cases("roof")[0])
