@@ -1,6 +1,6 @@
 """The S23DR HSS metric: the numbers of ``hoho2025.metric_helper.hss``, about 30x faster with
-the compiled analytic engine (noisy or noise-free ground truth with manifold3d 4.0; 5x with the
-numpy engine, where numba is missing; ~2x on noise-free ground truth with manifold3d 3.x, where
+the compiled analytic engine (noisy or noise-free ground truth with manifold3d 4.0; 4-5x with
+the numpy engine, where numba is missing; ~2x on noise-free ground truth with manifold3d 3.x, where
 it must replay the official's mesh booleans).
 
 ``hss(pred_v, pred_e, gt_v, gt_e)`` returns the harmonic mean of the vertex F1 and the

@@ -44,12 +44,14 @@ MAX_VERTICES = 32  # vertex slots of a clipped polygon (a hexagon clipped by 8 p
 _GOLDEN = 0.6180339887498949
 
 
-def _jit(fn):
+def _jit(fn=None, **kw):
     """``numba.njit`` with numpy's float semantics (x/0 = inf, no exception) and an on-disk
     cache; the plain function where numba is missing (never called then)."""
+    if fn is None:
+        return functools.partial(_jit, **kw)
     if numba is None:
         return fn
-    return numba.njit(cache=True, error_model="numpy", nogil=True)(fn)
+    return numba.njit(cache=True, error_model="numpy", nogil=True, **kw)(fn)
 
 
 @_jit
@@ -143,11 +145,11 @@ def _interval_union(lo, hi, n):
 
 
 @_jit
-def _kernel(bottom, top, centre, side, perturb, max_vertices):
-    """``(|side 0|, |side 1|, |both|, status)``; status 1: a polygon outgrew its
-    ``max_vertices`` slots."""
+def _faces(bottom, top, centre, perturb):
+    """Rim vertices ``(m, 12, 3)`` of the perturbed prisms (each scaled about its centre by a
+    distinct ``1 + O(perturb)``) and their faces ``(m, 8, 6, 3)``: 6 side quads (padded by
+    vertex 0), the bottom and the top cap, CCW seen from outside."""
     m = bottom.shape[0]
-    # perturbed prisms and their faces (CCW seen from outside; quads padded by vertex 0)
     poly = np.empty((m, _NF, _NV, 3))
     verts = np.empty((m, 2 * _NV, 3))
     for i in range(m):
@@ -167,8 +169,14 @@ def _kernel(bottom, top, centre, side, perturb, max_vertices):
                 poly[i, k, 5, c] = verts[i, k, c]
                 poly[i, _NV, k, c] = verts[i, _NV - 1 - k, c]
                 poly[i, _NV + 1, k, c] = verts[i, _NV + k, c]
-    counts = np.array([4, 4, 4, 4, 4, 4, 6, 6])
-    # face planes (outward unit normals through the centroids), 2D frames, areas, heights
+    return verts, poly
+
+
+@_jit
+def _face_planes(poly, counts, centre):
+    """Per face: outward unit normal, 2D frame ``(e1, e2)`` and centroid, plane offset, the
+    vertices in the frame ``(fu, fv)``, area, and height over the prisms' mean centre."""
+    m = poly.shape[0]
     nrm = np.empty((m, _NF, 3))
     e1 = np.empty((m, _NF, 3))
     e2 = np.empty((m, _NF, 3))
@@ -218,7 +226,14 @@ def _kernel(bottom, top, centre, side, perturb, max_vertices):
             area[i, f] = 0.5 * ar
             height[i, f] = (n0 * (cen[i, f, 0] - origin[0]) + n1 * (cen[i, f, 1] - origin[1])
                             + n2 * (cen[i, f, 2] - origin[2]))
-    # candidate neighbours: overlapping bounds and axis segments closer than the two radii
+    return nrm, e1, e2, cen, offs, fu, fv, area, height
+
+
+@_jit
+def _neighbours(verts):
+    """The prisms near each prism (CSR: ``nbr[start[i]:start[i + 1]]``): overlapping bounds and
+    axis segments closer than the two radii."""
+    m = verts.shape[0]
     lo = np.empty((m, 3))
     hi = np.empty((m, 3))
     ax0 = np.zeros((m, 3))
@@ -255,10 +270,169 @@ def _kernel(bottom, top, centre, side, perturb, max_vertices):
                 nbr[n_nbr] = j
                 n_nbr += 1
         nbr_start[i + 1] = n_nbr
+    return nbr_start, nbr
+
+
+@_jit(inline="always")
+def _clip_face(i, f, nv, nbrs, verts, poly, nrm, e1, e2, cen, offs, fu, fv,
+               px, py, plab, pcnt, pclip, box, lines, act, n_act, bx, by, blab):
+    """The clips of face ``f`` of prism ``i`` by the prisms ``nbrs`` (those that straddle its
+    plane and do not have it all outside one of their planes), into the scratch rows ``0..q-1``
+    with their boxes and active lines; returns ``q`` (-1: a polygon outgrew its slots)."""
+    q = 0
+    for j in nbrs:
+        # j must straddle the plane of f
+        pos = False
+        neg = False
+        for k in range(2 * _NV):
+            d = _dot(verts[j, k], nrm[i, f]) - offs[i, f]
+            pos |= d > 0
+            neg |= d < 0
+            if pos and neg:
+                break
+        if not (pos and neg):
+            continue
+        # skip when a plane of j has all of f outside; else clip by the planes some
+        # vertex of f is outside of, in index order
+        needs = 0
+        skip = False
+        for p in range(_NF):
+            all_out = True
+            for k in range(_NV):
+                d = _dot(poly[i, f, k], nrm[j, p]) - offs[j, p]
+                if d > 0:
+                    if k < nv:
+                        needs |= 1 << p
+                else:
+                    all_out = False
+            if all_out:
+                skip = True
+                break
+        if skip:
+            continue
+        for p in range(_NF):  # the planes of j as lines in the face frame
+            lines[q, p, 0] = _dot(nrm[j, p], e1[i, f])
+            lines[q, p, 1] = _dot(nrm[j, p], e2[i, f])
+            lines[q, p, 2] = offs[j, p] - _dot(nrm[j, p], cen[i, f])
+        n = nv
+        for k in range(nv):
+            px[q, k] = fu[i, f, k]
+            py[q, k] = fv[i, f, k]
+            plab[q, k] = k
+        for p in range(_NF):
+            if n == 0:
+                break
+            if needs & (1 << p):
+                n = _clip(px[q], py[q], plab[q], n, lines[q, p, 0], lines[q, p, 1], lines[q, p, 2],
+                          _NV + p, bx, by, blab)
+                if n < 0:
+                    return -1
+                px[q, :n] = bx[:n]
+                py[q, :n] = by[:n]
+                plab[q, :n] = blab[:n]
+        if n < 3:
+            continue
+        pcnt[q] = n
+        pclip[q] = j
+        box[q, 0] = px[q, :n].min() - 1e-9
+        box[q, 1] = py[q, :n].min() - 1e-9
+        box[q, 2] = px[q, :n].max() + 1e-9
+        box[q, 3] = py[q, :n].max() + 1e-9
+        present = 0
+        for k in range(n):
+            if plab[q, k] >= _NV:
+                present |= 1 << (plab[q, k] - _NV)
+        na = 0
+        for p in range(_NF):
+            if present & (1 << p):
+                act[q, na] = p
+                na += 1
+        n_act[q] = na
+        q += 1
+    return q
+
+
+@_jit(inline="always")
+def _cover_face(i, f, q, side, px, py, plab, pcnt, pclip, box, lines, act, n_act,
+                part, ilo, ihi, ivar, slo, shi, covered):
+    """Add to ``covered[:, i, f]`` the area of the union of the ``q`` clipped polygons, for the
+    unions of side 0, side 1 and both: Green's theorem over the parts of their edges outside the
+    other polygons (an edge on the face's own boundary is covered only by a polygon with a lower
+    clipper index)."""
+    for a in range(q):
+        ka = pclip[a]
+        pure = side[i] if side[i] == side[ka] else -1
+        n_part = 0  # the other polygons whose boxes meet a's
+        for b in range(q):
+            if b == a:
+                continue
+            if box[a, 0] > box[b, 2] or box[b, 0] > box[a, 2]:
+                continue
+            if box[a, 1] > box[b, 3] or box[b, 1] > box[a, 3]:
+                continue
+            part[n_part] = b
+            n_part += 1
+        na_ = pcnt[a]
+        for t in range(na_):
+            t1 = t + 1 if t + 1 < na_ else 0
+            x0, y0, x1, y1 = px[a, t], py[a, t], px[a, t1], py[a, t1]
+            green = 0.5 * (x0 * y1 - y0 * x1)
+            on_face_edge = plab[a, t] < _NV
+            n_int = 0
+            for r_b in range(n_part):
+                b = part[r_b]
+                kb = pclip[b]
+                if on_face_edge and kb > ka:  # face-boundary tie rule
+                    continue
+                # the edge's box against b's (b lies in its box): no cover when apart
+                if min(x0, x1) > box[b, 2] or max(x0, x1) < box[b, 0]:
+                    continue
+                if min(y0, y1) > box[b, 3] or max(y0, y1) < box[b, 1]:
+                    continue
+                e_lo, e_hi = 0.0, 1.0
+                for r in range(n_act[b]):
+                    p = act[b, r]
+                    lx, ly, off = lines[b, p, 0], lines[b, p, 1], lines[b, p, 2]
+                    s0 = lx * x0 + ly * y0 - off
+                    s1 = lx * x1 + ly * y1 - off
+                    tc = s0 / (s0 - s1)
+                    if s0 > 0 and tc > e_lo:
+                        e_lo = tc
+                    if s1 > 0 and tc < e_hi:
+                        e_hi = tc
+                    if e_hi <= e_lo:
+                        break
+                if e_hi > e_lo:
+                    ilo[n_int] = e_lo
+                    ihi[n_int] = e_hi
+                    ivar[n_int] = side[kb] if pure == side[kb] else -1
+                    n_int += 1
+            for variant in range(3):
+                if variant < 2 and pure != variant:
+                    continue
+                n_sel = 0
+                for r in range(n_int):
+                    if variant == 2 or ivar[r] == variant:
+                        slo[n_sel] = ilo[r]
+                        shi[n_sel] = ihi[r]
+                        n_sel += 1
+                cov = _interval_union(slo, shi, n_sel)
+                covered[variant, i, f] += green * (1.0 - cov)
+
+
+@_jit
+def _kernel(bottom, top, centre, side, perturb, max_vertices):
+    """``(|side 0|, |side 1|, |both|, status)``; status 1: a polygon outgrew its
+    ``max_vertices`` slots."""
+    m = bottom.shape[0]
+    counts = np.array([4, 4, 4, 4, 4, 4, 6, 6])
+    verts, poly = _faces(bottom, top, centre, perturb)
+    nrm, e1, e2, cen, offs, fu, fv, area, height = _face_planes(poly, counts, centre)
+    nbr_start, nbr = _neighbours(verts)
     max_nbr = 1
     for i in range(m):
         max_nbr = max(max_nbr, nbr_start[i + 1] - nbr_start[i])
-    # scratch: the clipped polygons of one face
+    # scratch: the clipped polygons of one face, their boxes and lines, one edge's intervals
     px = np.empty((max_nbr, max_vertices))
     py = np.empty((max_nbr, max_vertices))
     plab = np.empty((max_nbr, max_vertices), dtype=np.int64)
@@ -279,139 +453,14 @@ def _kernel(bottom, top, centre, side, perturb, max_vertices):
     shi = np.empty(max_nbr)
     covered = np.zeros((3, m, _NF))
     for i in range(m):
+        nbrs = nbr[nbr_start[i]:nbr_start[i + 1]]
         for f in range(_NF):
-            nv = counts[f]
-            q = 0
-            for jj in range(nbr_start[i], nbr_start[i + 1]):
-                j = nbr[jj]
-                # j must straddle the plane of f
-                pos = False
-                neg = False
-                for k in range(2 * _NV):
-                    d = _dot(verts[j, k], nrm[i, f]) - offs[i, f]
-                    pos |= d > 0
-                    neg |= d < 0
-                    if pos and neg:
-                        break
-                if not (pos and neg):
-                    continue
-                # skip when a plane of j has all of f outside; else clip by the planes some
-                # vertex of f is outside of, in index order
-                needs = 0
-                skip = False
-                for p in range(_NF):
-                    all_out = True
-                    for k in range(_NV):
-                        d = _dot(poly[i, f, k], nrm[j, p]) - offs[j, p]
-                        if d > 0:
-                            if k < nv:
-                                needs |= 1 << p
-                        else:
-                            all_out = False
-                    if all_out:
-                        skip = True
-                        break
-                if skip:
-                    continue
-                for p in range(_NF):  # the planes of j as lines in the face frame
-                    lines[q, p, 0] = _dot(nrm[j, p], e1[i, f])
-                    lines[q, p, 1] = _dot(nrm[j, p], e2[i, f])
-                    lines[q, p, 2] = offs[j, p] - _dot(nrm[j, p], cen[i, f])
-                n = nv
-                for k in range(nv):
-                    px[q, k] = fu[i, f, k]
-                    py[q, k] = fv[i, f, k]
-                    plab[q, k] = k
-                for p in range(_NF):
-                    if n == 0:
-                        break
-                    if needs & (1 << p):
-                        n = _clip(px[q], py[q], plab[q], n, lines[q, p, 0], lines[q, p, 1], lines[q, p, 2],
-                                  _NV + p, bx, by, blab)
-                        if n < 0:
-                            return 0.0, 0.0, 0.0, 1
-                        px[q, :n] = bx[:n]
-                        py[q, :n] = by[:n]
-                        plab[q, :n] = blab[:n]
-                if n < 3:
-                    continue
-                pcnt[q] = n
-                pclip[q] = j
-                box[q, 0] = px[q, :n].min() - 1e-9
-                box[q, 1] = py[q, :n].min() - 1e-9
-                box[q, 2] = px[q, :n].max() + 1e-9
-                box[q, 3] = py[q, :n].max() + 1e-9
-                present = 0
-                for k in range(n):
-                    if plab[q, k] >= _NV:
-                        present |= 1 << (plab[q, k] - _NV)
-                na = 0
-                for p in range(_NF):
-                    if present & (1 << p):
-                        act[q, na] = p
-                        na += 1
-                n_act[q] = na
-                q += 1
-            # union area of the q polygons: Green's theorem over their uncovered edge parts
-            for a in range(q):
-                ka = pclip[a]
-                pure = side[i] if side[i] == side[ka] else -1
-                n_part = 0  # the other polygons whose boxes meet a's
-                for b in range(q):
-                    if b == a:
-                        continue
-                    if box[a, 0] > box[b, 2] or box[b, 0] > box[a, 2]:
-                        continue
-                    if box[a, 1] > box[b, 3] or box[b, 1] > box[a, 3]:
-                        continue
-                    part[n_part] = b
-                    n_part += 1
-                na_ = pcnt[a]
-                for t in range(na_):
-                    t1 = t + 1 if t + 1 < na_ else 0
-                    x0, y0, x1, y1 = px[a, t], py[a, t], px[a, t1], py[a, t1]
-                    green = 0.5 * (x0 * y1 - y0 * x1)
-                    on_face_edge = plab[a, t] < _NV
-                    n_int = 0
-                    for r_b in range(n_part):
-                        b = part[r_b]
-                        kb = pclip[b]
-                        if on_face_edge and kb > ka:  # face-boundary tie rule
-                            continue
-                        # the edge's box against b's (b lies in its box): no cover when apart
-                        if min(x0, x1) > box[b, 2] or max(x0, x1) < box[b, 0]:
-                            continue
-                        if min(y0, y1) > box[b, 3] or max(y0, y1) < box[b, 1]:
-                            continue
-                        e_lo, e_hi = 0.0, 1.0
-                        for r in range(n_act[b]):
-                            p = act[b, r]
-                            lx, ly, off = lines[b, p, 0], lines[b, p, 1], lines[b, p, 2]
-                            s0 = lx * x0 + ly * y0 - off
-                            s1 = lx * x1 + ly * y1 - off
-                            tc = s0 / (s0 - s1)
-                            if s0 > 0 and tc > e_lo:
-                                e_lo = tc
-                            if s1 > 0 and tc < e_hi:
-                                e_hi = tc
-                            if e_hi <= e_lo:
-                                break
-                        if e_hi > e_lo:
-                            ilo[n_int] = e_lo
-                            ihi[n_int] = e_hi
-                            ivar[n_int] = side[kb] if pure == side[kb] else -1
-                            n_int += 1
-                    for variant in range(3):
-                        if variant < 2 and pure != variant:
-                            continue
-                        n_sel = 0
-                        for r in range(n_int):
-                            if variant == 2 or ivar[r] == variant:
-                                slo[n_sel] = ilo[r]
-                                shi[n_sel] = ihi[r]
-                                n_sel += 1
-                        cov = _interval_union(slo, shi, n_sel)
-                        covered[variant, i, f] += green * (1.0 - cov)
+            q = _clip_face(i, f, counts[f], nbrs, verts, poly, nrm, e1, e2, cen, offs, fu, fv,
+                           px, py, plab, pcnt, pclip, box, lines, act, n_act, bx, by, blab)
+            if q < 0:
+                return 0.0, 0.0, 0.0, 1
+            _cover_face(i, f, q, side, px, py, plab, pcnt, pclip, box, lines, act, n_act,
+                        part, ilo, ihi, ivar, slo, shi, covered)
     vols = np.zeros(3)
     for i in range(m):
         for f in range(_NF):
@@ -425,8 +474,9 @@ def union_volumes(
     max_vertices: int = MAX_VERTICES,
 ) -> tuple[float, float, float] | None:
     """Exact ``(|A|, |B|, |A u B|)`` of the prisms (rims ``bottom``, ``top``: ``(m, 6, 3)``,
-    centres ``(m, 3)``) of side 0 (A) and side 1 (B), ``side``: ``(m,)``; ``None`` where numba
-    is missing or a clipped polygon outgrew its buffer (the caller then takes the numpy engine).
+    centres ``(m, 3)``) of side 0 (A) and side 1 (B), ``side``: ``(m,)``; ``None`` where the
+    compiled engine is off (``AVAILABLE``) or a clipped polygon outgrew its ``max_vertices``
+    slots (the caller then takes the numpy engine).
     """
     if not AVAILABLE:
         return None

@@ -170,6 +170,10 @@ def _one_format(ref: str, files: list[Path]) -> list[Path]:
     if not tables or not shards:
         return files
     keep, drop = (shards, tables) if len(shards) >= len(tables) else (tables, shards)
+    said = ("one format", ref, len(files))
+    if said in _SAID:  # once per process, as the source line
+        return keep
+    _SAID.add(said)
     log.warning("%s holds %d tar shards and %d parquet files: reading the %s only (the more common format, "
                 "as datasets does); not read: %s", ref, len(shards), len(tables),
                 "tar shards" if keep is shards else "parquet files", ", ".join(str(f) for f in drop[:5])
