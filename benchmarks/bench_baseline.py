@@ -125,6 +125,9 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", help="shards (anything s23dr.data.iter_rows reads); default: synthetic rows")
+    from s23dr.data import add_members_arg
+
+    add_members_arg(ap)
     ap.add_argument("--synth-seed", type=int, default=7)
     ap.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), help="synthetic image size")
     ap.add_argument("--scenes", type=int, default=5, help="scenes to time")

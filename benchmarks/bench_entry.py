@@ -106,6 +106,9 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", action="append", required=True, help="shards (repeatable: one table each)")
+    from s23dr.data import add_members_arg
+
+    add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=8, help="scenes per --data")
     ap.add_argument("--methods", default="pointnet-tuned")
     ap.add_argument("--other-tree", type=Path, help="also time --methods from this checkout (child process)")

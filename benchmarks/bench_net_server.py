@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from s23dr.data import iter_rows  # noqa: E402
+from s23dr.data import add_members_arg, iter_rows  # noqa: E402
 from s23dr.runner import predict_rows  # noqa: E402
 
 
@@ -32,6 +32,7 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", action="append", required=True)
+    add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=8, help="rows per --data")
     ap.add_argument("--workers", type=int, default=os.cpu_count())
     ap.add_argument("--method", default="pointnet-tuned")

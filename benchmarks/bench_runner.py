@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from s23dr.data import iter_rows  # noqa: E402
+from s23dr.data import add_members_arg, iter_rows  # noqa: E402
 from s23dr.runner import predict_rows  # noqa: E402
 
 
@@ -41,6 +41,7 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", action="append", required=True)
+    add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=8, help="rows per --data")
     ap.add_argument("--method", default="pointnet-tuned")
     ap.add_argument("--settings", default="1:2:pil,1:2:enc,2:4:pil,2:4:enc,2:8:enc",

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from s23dr.data import iter_rows  # noqa: E402
+from s23dr.data import add_members_arg, iter_rows  # noqa: E402
 from s23dr.pointnet.candidates import RECOMMENDED, Lifted, find_candidates, scene_clusters  # noqa: E402
 from s23dr.pointnet.multiview import MultiViewConfig, scene_dots  # noqa: E402
 from s23dr.sample import Scene  # noqa: E402
@@ -64,6 +64,7 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", action="append", required=True, help="a source with GT (repeatable)")
+    add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=15, help="first N scenes of each --data")
     ap.add_argument("--radius", type=float, default=1.0, help="m: a GT vertex with no candidate this close is missed")
     ap.add_argument("--gate-px", type=float, default=16.0, help="px at 1024 width: a dot this close sees the vertex")

@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from s23dr.data import iter_rows  # noqa: E402
+from s23dr.data import add_members_arg, iter_rows  # noqa: E402
 from s23dr.metric import hss  # noqa: E402
 from s23dr.pointnet.multiview import MultiViewConfig  # noqa: E402
 from s23dr.pointnet.predict import ScoredScene, pipeline  # noqa: E402
@@ -31,6 +31,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("edge_weights", nargs="+", help="EdgeNet stems or weights/ names")
     ap.add_argument("--data", action="append", required=True, help="a source with GT (repeatable)")
+    add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=30, help="first N scenes of each --data")
     ap.add_argument("--vertex-weights", default="vertex_net")
     ap.add_argument("--vertex-threshold", type=float, default=0.59)

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from s23dr.data import iter_rows  # noqa: E402
+from s23dr.data import add_members_arg, iter_rows  # noqa: E402
 from s23dr.metric import hss  # noqa: E402
 from s23dr.pointnet.candidates import RECOMMENDED  # noqa: E402
 from s23dr.methods import get_method  # noqa: E402
@@ -62,6 +62,7 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", action="append", required=True, help="a source with GT (repeatable)")
+    add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=60, help="first N scenes of each --data")
     ap.add_argument("--vertex-grid", default="0.4", help="thresholds of the other candidates")
     ap.add_argument("--single-grid", default="0.5,0.7,0.8,0.9,0.95,1.01", help="thresholds of the single-view ones")

@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from s23dr.data import iter_rows  # noqa: E402
+from s23dr.data import add_members_arg, iter_rows  # noqa: E402
 from s23dr.metric import hss  # noqa: E402
 from s23dr.pointnet.multiview import MultiViewConfig, scene_dots, triangulate  # noqa: E402
 from s23dr.pointnet.predict import ScoredScene, pipeline  # noqa: E402
@@ -32,6 +32,7 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", action="append", required=True, help="a source with GT (repeatable)")
+    add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=30, help="first N scenes of each --data")
     ap.add_argument("--vertex-weights", default="vertex_net")
     ap.add_argument("--edge-weights", default="edge_net")

@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from s23dr.data import iter_rows  # noqa: E402
+from s23dr.data import add_members_arg, iter_rows  # noqa: E402
 from s23dr.methods import get_method  # noqa: E402
 from s23dr.metric import hss  # noqa: E402
 from s23dr.sample import Scene, Wireframe  # noqa: E402
@@ -75,6 +75,7 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="a source with GT")
+    add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=100, help="first N scenes")
     ap.add_argument("--radius", type=float, default=0.5, help="m: a vertex this close to a GT vertex is it")
     args = ap.parse_args()

@@ -109,6 +109,9 @@ def memory(n: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", help="source with GT (folder, glob)")
+    from s23dr.data import add_members_arg
+
+    add_members_arg(ap)
     ap.add_argument("--split")
     ap.add_argument("--limit", type=int, default=12, help="scenes to time")
     ap.add_argument("--scenes-projected", type=int, default=25000)

@@ -178,6 +178,9 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, action="append", help="shards (repeatable)")
+    from s23dr.data import add_members_arg
+
+    add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=8, help="scenes per --data")
     ap.add_argument("--methods", default="pointnet-tuned,baseline-tuned")
     ap.add_argument("--threads", type=int, help="torch / cv2 threads (default: the libraries' own)")

@@ -372,6 +372,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", help="training shards (anything s23dr.data.iter_rows reads)")
+    from s23dr.data import add_members_arg
+
+    add_members_arg(ap)
     ap.add_argument("--split", help="split of --data (required where it has several)")
     ap.add_argument("--synth-seed", type=int, help="generate training rows with make_row instead")
     ap.add_argument("--synth-scenes", type=int, default=100)

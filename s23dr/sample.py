@@ -166,7 +166,7 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
         raise fail(f"cannot read the COLMAP model: {exc}") from exc
 
     try:
-        depths = _depth_views(row["depth"])
+        depths = _depth_views(row["depth"], row.get("__depth_unit__"))
     except Exception as exc:
         raise fail(f"cannot decode the depth images: {exc}") from exc
     id_to_idx = _index_of(points.ids)
@@ -255,15 +255,16 @@ def _is_file(img: Any) -> bool:
     return isinstance(img, (bytes, bytearray, memoryview))
 
 
-def _depth_views(images: Sequence[Any]) -> Sequence[Any]:
+def _depth_views(images: Sequence[Any], unit: str | None = None) -> Sequence[Any]:
     """The depth views; those of an encoded row (files' bytes) decoded here and brought to 16-bit
-    millimetres by the data layer's own rule (``s23dr.data.members.depth_mm``: the unit guessed
-    from all views, or ``S23DR_DEPTH_UNIT``), as it does for the rows it decodes itself."""
+    millimetres by the data layer's own rule (``s23dr.data.members.depth_mm``: ``S23DR_DEPTH_UNIT``,
+    else ``unit``, the one the row's layout named (``__depth_unit__``), else the unit guessed from
+    all views), as it does for the rows it decodes itself."""
     if not any(_is_file(d) for d in images):
         return images
     from .data.members import depth_mm
 
-    return depth_mm([_to_array(d) for d in images])
+    return depth_mm([_to_array(d) for d in images], unit)
 
 
 def _to_array(img: Any) -> np.ndarray:

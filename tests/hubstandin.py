@@ -61,6 +61,7 @@ __all__ = [
     "make_script_repo",
     "make_parquet_repo",
     "parquet_features",
+    "row_to_template2024",
     "row_to_webdataset",
 ]
 
@@ -749,6 +750,70 @@ def row_to_webdataset(row: Mapping[str, Any]) -> dict[str, bytes]:
     return out
 
 
+def _npy(value: Any, dtype: Any = None) -> bytes:
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(value, dtype=dtype), allow_pickle=False)
+    return buf.getvalue()
+
+
+def row_to_template2024(row: Mapping[str, Any], *, cameras: str = "stacked", colmap: str = "ext") -> dict[str, bytes]:
+    """Members of one canonical row as the organisers' 2024 template names them
+    (``docs/hoho_format.md`` §4), with key = ``order_id`` and no ``order_id`` or ``image_ids`` member:
+
+    - per view ``ade20k.ID.png``, ``gestalt.ID.png``, ``depthcm.ID.png`` (16-bit centimetres), ID the image id;
+    - ``cameras``: "stacked" -> ``k.npy``/``r.npy``/``t.npy`` of shape (V,3,3)/(V,3,3)/(V,3,1); "per-view" ->
+      ``K.ID.npy``, ``R.ID.npy``, ``t.ID.npy`` (upper case, (3,3) and (3,1));
+    - the COLMAP model as its raw files: ``colmap`` "ext" -> ``cameras.bin``, ``images.bin``,
+      ``points3d.bin`` (``.txt`` for a text model); "bare" -> ``cameras``, ``images``, ``points3d``;
+    - the GT in ``wireframe.npz`` (``wf_vertices``, ``wf_edges``, ``edge_semantics``) and a
+      ``mesh.npz`` (``mesh_vertices``, ``mesh_faces``, ``edge_semantics``);
+    - ``pose_only_in_colmap.npy`` for a 2026 row.
+    """
+    import zipfile
+
+    import numpy as np
+
+    out: dict[str, bytes] = {}
+    ids = [str(i) for i in row["image_ids"]]
+    for field, name in (("ade", "ade20k"), ("gestalt", "gestalt"), ("depth", "depthcm")):
+        for i, img in zip(ids, row[field]):
+            if field == "depth":
+                from PIL import Image
+
+                img = Image.fromarray(np.rint(np.asarray(img, np.float64) / 10).astype(np.uint16))
+            out[f"{name}.{i}.png"] = _png(img)
+    if cameras == "stacked":
+        for field, name in (("K", "k"), ("R", "r"), ("t", "t")):
+            out[f"{name}.npy"] = _npy(row[field], np.float32)
+    else:
+        for field in ("K", "R", "t"):
+            for i, v in zip(ids, row[field]):
+                out[f"{field}.{i}.npy"] = _npy(v, np.float32)
+    blob = row.get("colmap_binary") if row.get("colmap_binary") is not None else row["colmap"]
+    with zipfile.ZipFile(io.BytesIO(bytes(blob))) as zf:
+        for info in zf.infolist():
+            base = info.filename.rsplit("/", 1)[-1]
+            stem, _, ext = base.partition(".")
+            if stem in ("cameras", "images", "points3D"):
+                name = "points3d" if stem == "points3D" else stem
+                out[name if colmap == "bare" else f"{name}.{ext}"] = zf.read(info)
+    if row.get("wf_vertices") is not None:
+        wf = {"wf_vertices": np.asarray(row["wf_vertices"], np.float32),
+              "wf_edges": np.asarray(row["wf_edges"], np.int64).reshape(-1, 2),
+              "edge_semantics": np.asarray(row.get("wf_classifications") or [], np.int64)}
+        for name, arrays in (("wireframe", wf), ("mesh", {"mesh_vertices": np.zeros((4, 3), np.float32),
+                                                           "mesh_faces": np.array([[0, 1, 2], [0, 2, 3]]),
+                                                           "edge_semantics": wf["edge_semantics"]})):
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            out[f"{name}.npz"] = buf.getvalue()
+    if row.get("pose_only_in_colmap") is not None:
+        out["pose_only_in_colmap.npy"] = _npy(row["pose_only_in_colmap"], bool)
+    return out
+
+
 def _add_member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
     info = tarfile.TarInfo(name)
     info.size, info.mtime, info.mode = len(data), 1_740_000_000, 0o644
@@ -834,13 +899,15 @@ def _variant(rows: Iterable[Mapping[str, Any]]) -> str:
 
 
 def make_script_repo(folder: str | os.PathLike[str], rows_by_split: Mapping[str, list[dict]],
-                     name: str = "hoho25k", *, shard_size: int = 2) -> list[str]:
+                     name: str = "hoho25k", *, shard_size: int = 2, members: Any = None) -> list[str]:
     """Write a loading-script dataset repo like ``usm3d/hoho25k`` into ``folder``; returns its files.
 
     Layout: ``{name}.py`` (a ``GeneratorBasedBuilder``, never run), ``README.md`` (license, gating
     prompt, ``dataset_info`` features/splits) and ``data/{split}/{name}-{split}-{i:05d}.tar`` with
-    ``shard_size`` webdataset samples each (see ``row_to_webdataset``).
+    ``shard_size`` webdataset samples each: ``members(row)`` (default ``row_to_webdataset``; e.g.
+    ``row_to_template2024``).
     """
+    members = members or row_to_webdataset
     folder = Path(folder)
     shards: dict[str, list[str]] = {}
     for split, rows in rows_by_split.items():
@@ -851,7 +918,7 @@ def make_script_repo(folder: str | os.PathLike[str], rows_by_split: Mapping[str,
             rel = f"data/{split}/{name}-{split}-{i // shard_size:05d}.tar"
             with tarfile.open(folder / rel, "w", format=tarfile.USTAR_FORMAT) as tar:
                 for row in rows[i:i + shard_size]:
-                    for suffix, data in row_to_webdataset(row).items():
+                    for suffix, data in members(row).items():
                         _add_member(tar, f"{row['order_id']}.{suffix}", data)
             shards[split].append(rel)
     all_rows = [r for rows in rows_by_split.values() for r in rows]

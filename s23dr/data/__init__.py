@@ -29,8 +29,8 @@ from itertools import islice
 from typing import Any, Iterator
 
 from .members import (COLMAP_FIELDS, DEPTH_UNIT_ENV, ERROR_KEY, ERROR_ROW_FIELDS, FLOAT32_FIELDS,
-                      IMAGE_FIELDS, REQUIRED_FIELDS, DataError, canonical_row, decode_sample, error_row,
-                      map_sample)
+                      IMAGE_FIELDS, MEMBERS_ENV, REQUIRED_FIELDS, DataError, canonical_row, check_members,
+                      decode_sample, error_row, map_sample)
 from .shards import count_file, is_parquet, raw_samples, read_shard
 from .sources import (COMPETITION_DATA, SHARD_SUFFIXES, Source, canonical_split, list_shards, resolve,
                       split_of)
@@ -40,7 +40,8 @@ log = logging.getLogger("s23dr.data")
 
 __all__ = [
     "COLMAP_FIELDS", "COMPETITION_DATA", "DEPTH_UNIT_ENV", "ERROR_KEY", "ERROR_ROW_FIELDS", "FLOAT32_FIELDS",
-    "IMAGE_FIELDS", "REQUIRED_FIELDS", "SHARD_SUFFIXES", "DataError", "Source", "add_source_args",
+    "IMAGE_FIELDS", "MEMBERS_ENV", "REQUIRED_FIELDS", "SHARD_SUFFIXES", "DataError", "Source", "add_members_arg",
+    "add_source_args",
     "canonical_row", "canonical_split", "count", "decode_sample", "encode_sample", "error_row", "iter_rows",
     "list_shards", "load", "map_sample", "part_of", "read_shard", "resolve", "row_at", "source_options", "split_of",
     "write_shards",
@@ -133,11 +134,34 @@ def _rows_of_files(files: list[str], encoded: bool = False) -> Iterator[dict]:
 
 # --------------------------------------------------------------------------- command lines
 
+class MembersAction(argparse.Action):
+    """``--members NAME=FIELD[:UNIT],...``: checked at once, then set as ``MEMBERS_ENV`` so that
+    every reader of this process and of the workers it starts maps members by it."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, value: Any,
+                 option_string: str | None = None) -> None:
+        try:
+            check_members(value)
+        except DataError as exc:
+            parser.error(str(exc))
+        os.environ[MEMBERS_ENV] = value
+        setattr(namespace, self.dest, value)
+
+
+def add_members_arg(parser: argparse.ArgumentParser) -> None:
+    """``--members``: the member names of a layout nobody foresaw (``docs/data_layouts.md``)."""
+    parser.add_argument("--members", action=MembersAction, metavar="NAME=FIELD[:UNIT],...",
+                        help=f"map tar member names to HoHo fields, e.g. 'dmap=depth:cm,intr=K' "
+                             f"(also the {MEMBERS_ENV} environment variable; `inspect` suggests one)")
+
+
 def add_source_args(parser: argparse.ArgumentParser, *, required: bool = True, default: str | None = None,
                     help: str | None = None) -> None:
-    """``--data``, ``--split``, ``--revision``, ``--trust-remote-code``: the same on every command."""
+    """``--data``, ``--split``, ``--revision``, ``--trust-remote-code``, ``--members``: the same on
+    every command."""
     parser.add_argument("--data", required=required, default=default,
                         help=help or "source: shard folder/glob, competition folder or hub dataset id")
+    add_members_arg(parser)
     parser.add_argument("--split", help="split to read (train, validation/val, test, public, private, or a "
                                         "path token); required where the source has several")
     parser.add_argument("--revision", help="hub branch, tag or commit (hub ids only)")

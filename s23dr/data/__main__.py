@@ -9,7 +9,7 @@ import argparse
 import logging
 import sys
 
-from . import DataError
+from . import DataError, add_members_arg
 
 log = logging.getLogger("s23dr.data")
 
@@ -22,6 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     ins.add_argument("--split", help="split to read (required where the source has several)")
     ins.add_argument("--revision", help="hub branch, tag or commit")
     ins.add_argument("--n", type=int, default=3, help="samples to inspect (default 3)")
+    add_members_arg(ins)
     dl = sub.add_parser("download", help="one split of a hub dataset to a local folder")
     dl.add_argument("repo_id", help="hub dataset id OWNER/NAME")
     dl.add_argument("--split", help="split to fetch (required where the repo has several)")

@@ -20,8 +20,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from .members import (COLMAP_FIELDS, ERROR_KEY, IMAGE_FIELDS, KNOWN_FIELDS, MappedSample, canonical_row,
-                      map_sample)
+from .members import (COLMAP_FIELDS, COLMAP_PARTS, ERROR_KEY, IMAGE_EXTS, IMAGE_FIELDS, KNOWN_FIELDS,
+                      MEMBERS_ENV, MappedSample, Member, canonical_row, map_sample)
 from .shards import file_samples, is_parquet
 from .sources import resolve
 
@@ -52,6 +52,8 @@ class SampleReport:
     unmapped: list[str] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
     scene_error: str | None = None
+    unused: list[Member] = field(default_factory=list)  # mapped to a field of no HoHo meaning
+    suggestion: str | None = None  # a --members value that would map unused members to missing fields
 
     @property
     def ok(self) -> bool:
@@ -120,12 +122,23 @@ def inspect_sample(raw: RawSample) -> SampleReport:
         out.append(f"  members ({len(raw.members)}):")
         for m in mapped.members:
             size = _size(raw.members[m.suffix])
-            note = "" if m.field in KNOWN_FIELDS or m.field in (None, "__meta__") else "  (not a HoHo field: unused)"
+            note = "" if m.field in KNOWN_FIELDS or m.field in COLMAP_PARTS or m.field in (None, "__meta__") \
+                else "  (not a HoHo field: unused)"
+            if note:
+                rep.unused.append(m)
             out.append(f"    {raw.key}.{m.suffix:<28} {size:>10}  -> {m.target}{note}")
             if m.field is None:
                 rep.unmapped.append(f"{raw.key}.{m.suffix}")
         if mapped.meta_fields:
-            out.append(f"  fields from JSON: {', '.join(mapped.meta_fields)}")
+            out.append(f"  fields from objects: {', '.join(mapped.meta_fields)}")
+        if mapped.renamed:
+            out.append("  renamed: " + ", ".join(f"{k} -> {v}" for k, v in mapped.renamed.items()))
+        if mapped.unused_fields:
+            out.append(f"  unused (not HoHo fields): {', '.join(mapped.unused_fields)}")
+        if mapped.colmap_files:
+            out.append(f"  COLMAP files zipped into the row: {', '.join(mapped.colmap_files)}")
+        if mapped.derived_ids:
+            out.append("  image_ids: none stored; taken from the view tokens (sorted)")
         if mapped.view_order:
             out.append("  views ordered by: " + ", ".join(f"{k} {v}" for k, v in sorted(mapped.view_order.items())))
         problems = ([raw.problem] if raw.problem else []) + mapped.problems
@@ -145,6 +158,10 @@ def inspect_sample(raw: RawSample) -> SampleReport:
         out.append(f"  UNMAPPED members: {', '.join(rep.unmapped)}")
     if rep.missing:
         out.append(f"  MISSING fields the Scene needs: {', '.join(rep.missing)}")
+        rep.suggestion = suggest_members(rep.unused + [m for m in mapped.unmapped] if raw.kind == "tar" else [],
+                                         rep.missing)
+        if rep.suggestion:
+            out.append(f"  try: --members '{rep.suggestion}'  (or {MEMBERS_ENV}; see docs/data_layouts.md)")
     out.extend(_decoded(row, depth))
     try:
         if problems:
@@ -157,6 +174,39 @@ def inspect_sample(raw: RawSample) -> SampleReport:
     out.extend(_scene_lines(scene))
     out.append("  Scene: OK" + ("" if not rep.unmapped else " (but some members were not mapped)"))
     return rep
+
+
+#: what a member must look like to stand for a missing field: a per-view image, an array, bytes
+_IMAGE_LIKE = IMAGE_FIELDS
+_ARRAY_LIKE = ("K", "R", "t")
+
+
+def suggest_members(candidates: list[Member], missing: list[str]) -> str | None:
+    """A ``--members`` value mapping members of no HoHo meaning to the missing fields they may be:
+    a per-view image member for an image field, an array member for a camera field, a bare or
+    ``.zip`` member for the COLMAP model. Where several fit, the name most like the field's wins
+    (``dmap`` -> depth); a name holding ``cm`` / ``mm`` gives depth that unit. None when nothing fits."""
+    import difflib
+
+    def fits(m: Member, want: str) -> bool:
+        if want in _IMAGE_LIKE:
+            return m.ext in IMAGE_EXTS or (m.ext == "npy" and m.view is not None)
+        if want in _ARRAY_LIKE:
+            return m.ext in ("npy", "json", "txt")
+        return m.ext in (None, "zip", "bin")
+
+    wanted = [f.split(" or ")[0] for f in missing]  # "colmap_binary or colmap": a zip, binary first
+    names = {(m.name or m.field or m.suffix.split(".")[0]): m for m in candidates}
+    entries, used = [], set()
+    for want in wanted:
+        fit = [n for n, m in names.items() if n not in used and fits(m, want)]
+        if not fit:
+            continue
+        best = max(fit, key=lambda n: difflib.SequenceMatcher(None, n.lower(), want.lower()).ratio())
+        used.add(best)
+        unit = next((u for u in ("cm", "mm") if u in best.lower()), None) if want == "depth" else None
+        entries.append(f"{best}={want}" + (f":{unit}" if unit else ""))
+    return ",".join(entries) or None
 
 
 def _size(value: Any) -> str:
@@ -184,8 +234,10 @@ def _decoded(row: dict[str, Any], depth) -> list[str]:
                             f"{getattr(i, 'mode', type(i).__name__)}" for i in imgs)
             out.append(f"  {name}: {len(imgs)} images, " + ", ".join(f"{n} x {k}" for k, n in kinds.items()))
     if depth is not None:
+        basis = {"guess": "guessed from", "env": "set by S23DR_DEPTH_UNIT;",
+                 "name": "named by the member;"}[depth.basis]
         out.append(f"  depth: stored as {depth.source}, unit {depth.unit} "
-                   f"({'guessed from' if depth.guessed else 'set by S23DR_DEPTH_UNIT;'} valid median "
+                   f"({basis} valid median "
                    f"{depth.median_raw:g} = {depth.median_raw * {'mm': 1e-3, 'cm': 1e-2, 'm': 1.0}[depth.unit]:.1f} m)"
                    + ("; converted to 16-bit mm" if depth.converted else ""))
     for name in COLMAP_FIELDS:
@@ -248,9 +300,11 @@ def summary_line(reports: list[SampleReport]) -> str:
         return f"all {len(reports)} inspected samples map cleanly and become Scenes"
     unmapped = sorted({m.split(".", 1)[1] for r in bad for m in r.unmapped})
     missing = sorted({m for r in bad for m in r.missing})
+    hints = sorted({r.suggestion for r in bad if r.suggestion})
     return (f"{len(bad)} of {len(reports)} inspected samples are not understood"
             + (f"; unmapped members: {', '.join(unmapped)}" if unmapped else "")
             + (f"; missing fields: {', '.join(missing)}" if missing else "")
+            + "".join(f"; try --members '{h}'" for h in hints)
             + ("; Scene errors: " + " | ".join(r.scene_error for r in bad if r.scene_error)
                if any(r.scene_error for r in bad) else ""))
 

@@ -23,16 +23,26 @@ process as its compressed images (tens of kB a view, not the 2-6 MB of the raste
 by the same rule (``depth_mm``); a row whose depth views are not all such files has its depth
 decoded here as before.
 
+The organisers' own 2024 conventions (``docs/hoho_format.md`` §4) are read as the same row:
+``ade20k`` / ``gestalt`` / ``depthcm`` per view (centimetres, known from the name), ``k`` / ``r`` /
+``t`` in either case, per view or stacked, the COLMAP model as its raw files (``cameras``,
+``images``, ``points3d``, ``.bin`` or ``.txt``, zipped here into the canonical field), the GT in
+``wireframe.npz`` / ``mesh.npz`` (``edge_semantics`` -> ``wf_classifications``), and image-id
+view tokens without an ``image_ids`` member (the ids are then the sorted tokens). Layouts that
+nobody foresaw are one ``--members 'NAME=FIELD[:UNIT],...'`` away (``MEMBERS_ENV``).
+
 Members that cannot be mapped are dropped with a warning; a sample that then lacks a field
 the ``Scene`` needs is a ``DataError`` naming both (the readers turn it into an error row).
 """
 from __future__ import annotations
 
+import functools
 import io
 import json
 import logging
 import os
 import re
+import zipfile
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -54,18 +64,39 @@ REQUIRED_FIELDS: tuple[str, ...] = ("image_ids", *IMAGE_FIELDS, *FLOAT32_FIELDS)
 KNOWN_FIELDS: frozenset[str] = frozenset({
     "order_id", *REQUIRED_FIELDS, *COLMAP_FIELDS, "pose_only_in_colmap",
     "wf_vertices", "wf_edges", "wf_classifications"})
-#: other names for canonical fields seen in foreign layouts
-ALIASES: dict[str, str] = {"ade20k": "ade", "ade_20k": "ade", "depths": "depth", "gestalts": "gestalt"}
+#: the files of a COLMAP model, as the raw members of a sample (``points3d`` in the 2024 template)
+COLMAP_PARTS: tuple[str, ...] = ("cameras", "images", "points3D", "rigs", "frames")
+#: the parts a model needs (``rigs`` / ``frames`` only in COLMAP's newer layout)
+COLMAP_NEEDED: tuple[str, ...] = COLMAP_PARTS[:3]
+#: what a member may be mapped to: a canonical field, a COLMAP part, or ``fields`` (an object of fields)
+OBJECT_TARGET = "fields"
+#: other names of canonical fields in foreign layouts -> ``(field, depth unit named by it)``; the
+#: organisers' 2024 template's among them (``docs/hoho_format.md`` §4). ``--members`` adds to it.
+NAMES: dict[str, tuple[str, str | None]] = {
+    "ade20k": ("ade", None), "ade_20k": ("ade", None), "depths": ("depth", None), "gestalts": ("gestalt", None),
+    "depthcm": ("depth", "cm"), "depth_cm": ("depth", "cm"), "depthmm": ("depth", "mm"), "depth_mm": ("depth", "mm"),
+    "k": ("K", None), "r": ("R", None), "T": ("t", None),
+    "points3d": ("points3D", None), "points3D": ("points3D", None), "cameras": ("cameras", None),
+    "images": ("images", None), "rigs": ("rigs", None), "frames": ("frames", None),
+    "edge_semantics": ("wf_classifications", None), "wireframe": (OBJECT_TARGET, None), "mesh": (OBJECT_TARGET, None),
+}
+#: environment variable holding extra ``NAME=FIELD[:UNIT]`` entries (``--members`` sets it)
+MEMBERS_ENV = "S23DR_MEMBERS"
 IMAGE_EXTS: frozenset[str] = frozenset({"png", "jpg", "jpeg", "webp", "tif", "tiff", "bmp"})
 #: the file signatures of the images an encoded row keeps as bytes (PNG, JPEG, WebP)
 ENCODED_MAGIC: tuple[bytes, ...] = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff", b"RIFF")
-VALUE_EXTS: frozenset[str] = frozenset({"json", "npy", "txt", "zip", "bin"})
+VALUE_EXTS: frozenset[str] = frozenset({"json", "npy", "npz", "txt", "zip", "bin"})
+#: extensions of a member that holds an object of fields
+OBJECT_EXTS: frozenset[str] = frozenset({"json", "npz"})
 #: the field of an error row holding why its sample could not be decoded
 ERROR_KEY = "__error__"
 #: fields of a bad sample's JSON kept in its error row (so its GT still scores)
 ERROR_ROW_FIELDS: tuple[str, ...] = ("wf_vertices", "wf_edges", "wf_classifications")
 #: environment variable that fixes the depth unit ("mm", "cm" or "m") instead of guessing it
 DEPTH_UNIT_ENV = "S23DR_DEPTH_UNIT"
+#: the field of a row whose depth unit its layout named (``depthcm``): an encoded row's depth files
+#: are brought to millimetres by it in ``Scene.from_row``
+DEPTH_UNIT_KEY = "__depth_unit__"
 DEPTH_SCALE_TO_MM: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 _VIEW_SUFFIX = re.compile(r"^(?P<name>.+?)[_-](?P<view>\d+)$")
@@ -80,10 +111,12 @@ class Member:
     """How one member suffix was understood: its canonical field, view token and extension."""
 
     suffix: str
-    field: str | None  # "__meta__" for a JSON object of fields; None when unmapped
+    field: str | None  # "__meta__" for an object of fields (JSON, npz); None when unmapped
     view: str | None = None
     ext: str | None = None  # None for a bare member
     problem: str | None = None
+    unit: str | None = None  # the depth unit its name gives ("depthcm": "cm")
+    name: str | None = None  # the name as stored, where it is not the field's ("depthcm", "k")
 
     @property
     def target(self) -> str:
@@ -91,8 +124,11 @@ class Member:
         if self.field is None:
             return f"UNMAPPED: {self.problem}"
         if self.field == "__meta__":
-            return "(JSON object of fields)"
-        return f"{self.field}[{self.view}]" if self.view is not None else self.field
+            return f"({'JSON' if self.ext == 'json' else self.ext} object of fields)"
+        if self.field in COLMAP_PARTS:
+            return f"COLMAP {self.field}"
+        out = f"{self.field}[{self.view}]" if self.view is not None else self.field
+        return out + (f" (in {self.unit})" if self.unit else "")
 
 
 @dataclass
@@ -107,6 +143,11 @@ class MappedSample:
     meta_fields: list[str] = field(default_factory=list)  # fields that came from JSON objects
     view_order: dict[str, str] = field(default_factory=dict)  # field -> "index" | "image id"
     depth: "DepthInfo | None" = None
+    depth_unit: str | None = None  # the unit a member's name gave ("depthcm")
+    unused_fields: list[str] = field(default_factory=list)  # "member:field" left out of npz objects
+    renamed: dict[str, str] = field(default_factory=dict)  # "member:field" -> canonical field
+    colmap_files: list[str] = field(default_factory=list)  # the raw COLMAP files zipped into the row
+    derived_ids: bool = False  # image_ids came from the view tokens
 
     @property
     def unmapped(self) -> list[Member]:
@@ -127,37 +168,87 @@ class DepthInfo:
 
     source: str  # e.g. "16-bit PNG", "float32 TIFF", "float64 npy"
     unit: str  # "mm", "cm" or "m"
-    guessed: bool  # False when S23DR_DEPTH_UNIT named it
+    basis: str  # "guess" (from the values), "name" (the member's, "depthcm") or "env" (S23DR_DEPTH_UNIT)
     median_raw: float  # median of the valid (> 0) raw values
     converted: bool  # True when the images were rescaled or re-typed to 16-bit mm
+
+    @property
+    def guessed(self) -> bool:
+        return self.basis == "guess"
 
 
 # --------------------------------------------------------------------------- parsing
 
-def parse_member(suffix: str) -> Member:
-    """The field, view token and extension a member suffix stands for (no bytes read)."""
+def member_names(extra: str | None = None) -> dict[str, tuple[str, str | None]]:
+    """``NAMES`` plus the entries of ``extra`` (default: ``MEMBERS_ENV``), which win."""
+    spec = os.environ.get(MEMBERS_ENV, "") if extra is None else extra
+    return {**NAMES, **_parse_names(spec)} if spec.strip() else NAMES
+
+
+@functools.lru_cache(maxsize=16)
+def _parse_names(spec: str) -> dict[str, tuple[str, str | None]]:
+    out: dict[str, tuple[str, str | None]] = {}
+    for entry in filter(None, (e.strip() for e in spec.split(","))):
+        name, eq, target = entry.partition("=")
+        field, _, unit = target.strip().partition(":")
+        name, field, unit = name.strip(), field.strip(), unit.strip() or None
+        if not eq or not name or not field:
+            raise DataError(f"--members entry {entry!r}: expected NAME=FIELD or NAME=depth:UNIT")
+        if field not in KNOWN_FIELDS and field not in COLMAP_PARTS and field != OBJECT_TARGET:
+            raise DataError(f"--members entry {entry!r}: {field!r} is not a field of a HoHo row (one of "
+                            f"{', '.join(sorted(KNOWN_FIELDS))}), a COLMAP file ({', '.join(COLMAP_PARTS)}) "
+                            f"or {OBJECT_TARGET!r} (an object of fields)")
+        if unit is not None and (field != "depth" or unit not in DEPTH_SCALE_TO_MM):
+            raise DataError(f"--members entry {entry!r}: a unit is given for depth only, one of "
+                            f"{', '.join(DEPTH_SCALE_TO_MM)}")
+        out[name] = (field, unit)
+    return out
+
+
+def check_members(spec: str) -> str:
+    """``spec`` when it parses as ``--members`` entries; ``DataError`` naming the bad entry if not."""
+    _parse_names(spec)
+    return spec
+
+
+def parse_member(suffix: str, names: Mapping[str, tuple[str, str | None]] | None = None) -> Member:
+    """The field, view token and extension a member suffix stands for (no bytes read).
+    ``names``: other names of fields (default ``member_names()``)."""
+    names = member_names() if names is None else names
+
+    def field(stored: str, view: str | None, ext: str | None) -> Member:
+        name, unit = names.get(stored, (stored, None))
+        if name == OBJECT_TARGET:
+            if ext in OBJECT_EXTS and view is None:
+                return Member(suffix, "__meta__", ext=ext, name=stored)
+            return Member(suffix, None, view, ext, f"{stored!r} holds fields, but is not a .json or .npz object")
+        if name in COLMAP_PARTS and view is None and ext not in ("bin", "txt", None):
+            name = stored  # a COLMAP file is .bin, .txt or bare; "images.png" is no such file
+        return Member(suffix, name, view, ext, unit=unit, name=stored if name != stored else None)
+
     parts = suffix.split(".")
     if len(parts) == 1:
-        name = ALIASES.get(parts[0], parts[0])
-        if name.lower() == "json":
+        if parts[0].lower() == "json":
             return Member(suffix, "__meta__", ext="json")
-        if name in COLMAP_FIELDS:
-            return Member(suffix, name)
-        return Member(suffix, None, problem="a bare member (no extension) that is not a COLMAP field")
+        name = names.get(parts[0], (parts[0], None))[0]
+        if name in COLMAP_FIELDS or name in COLMAP_PARTS:
+            return field(parts[0], None, None)
+        return Member(suffix, None, problem="a bare member (no extension) that is not a COLMAP field or file")
     ext = parts[-1].lower()
     stem = parts[:-1]
     if ext not in IMAGE_EXTS and ext not in VALUE_EXTS:
         return Member(suffix, None, ext=ext, problem=f"unknown extension {ext!r}")
     if len(stem) == 1:
-        name, view = ALIASES.get(stem[0], stem[0]), None
-        m = _VIEW_SUFFIX.match(stem[0])
-        if m and (ext in IMAGE_EXTS or ALIASES.get(m["name"], m["name"]) in PER_VIEW_FIELDS):
-            name, view = ALIASES.get(m["name"], m["name"]), m["view"]
-        if name == "meta" and ext == "json":
+        if stem[0] == "meta" and ext == "json":
             return Member(suffix, "__meta__", ext="json")
-        return Member(suffix, name, view, ext)
+        m = _VIEW_SUFFIX.match(stem[0])
+        if m and (ext in IMAGE_EXTS or names.get(m["name"], (m["name"],))[0] in PER_VIEW_FIELDS):
+            return field(m["name"], m["view"], ext)
+        if ext == "npz":  # an archive of named arrays: always an object of fields
+            return Member(suffix, "__meta__", ext=ext, name=stem[0])
+        return field(stem[0], None, ext)
     if len(stem) == 2 and stem[0] and stem[1]:
-        return Member(suffix, ALIASES.get(stem[0], stem[0]), stem[1], ext)
+        return field(stem[0], stem[1], ext)
     return Member(suffix, None, ext=ext, problem="expected FIELD[.VIEW].EXT")
 
 
@@ -168,10 +259,12 @@ def map_sample(key: str, members: Mapping[str, Any], where: str = "<sample>", en
     ``encoded``: image files stay bytes (the module docstring)."""
     out = MappedSample(key, where, {}, [])
     row = out.row
+    names = member_names()
     views: dict[str, dict[str, Any]] = {}
     counts: dict[str, int] = {}
+    colmap_files: dict[str, tuple[bytes, str | None]] = {}
     for suffix in sorted(members):
-        m = parse_member(suffix)
+        m = parse_member(suffix, names)
         if m.field is not None and m.problem is None:
             try:
                 value = _decode(members[suffix], m.ext, m.field, encoded)
@@ -179,13 +272,18 @@ def map_sample(key: str, members: Mapping[str, Any], where: str = "<sample>", en
                 out.problems.append(f"cannot decode member {key}.{suffix}: {exc}")
                 out.members.append(m)
                 continue
+            if m.unit is not None:
+                out.depth_unit = m.unit
             if m.field == "__meta__":
                 if not isinstance(value, dict):
                     out.problems.append(f"member {key}.{suffix} is not a JSON object")
                 else:
                     counts = value.pop("_images", None) or counts
-                    out.meta_fields.extend(value)
-                    _merge(out, value, f"{key}.{suffix}")
+                    fields = _object_fields(out, value, names, keep_unknown=m.ext == "json", member=suffix)
+                    out.meta_fields.extend(f for f in fields if f not in out.meta_fields)
+                    _merge(out, fields, f"{key}.{suffix}")
+            elif m.field in COLMAP_PARTS and m.view is None:
+                colmap_files[m.field] = (value, m.ext)
             elif m.view is not None:
                 views.setdefault(m.field, {})[m.view] = value
             else:
@@ -193,6 +291,8 @@ def map_sample(key: str, members: Mapping[str, Any], where: str = "<sample>", en
         out.members.append(m)
     for m in out.unmapped:
         log.warning("%s: cannot map member %s.%s (%s)", where, key, m.suffix, m.problem)
+    if colmap_files:
+        _colmap_from_files(out, colmap_files)
     _order_views(out, views)
     for name, n in counts.items():
         got = len(row.get(name, []))
@@ -210,16 +310,65 @@ def map_sample(key: str, members: Mapping[str, Any], where: str = "<sample>", en
         row["order_id"] = str(row["order_id"])
     else:
         row["order_id"] = key.rsplit("/", 1)[-1]
-    if isinstance(row.get("depth"), list) and row["depth"] and not all(is_encoded(d) for d in row["depth"]):
-        try:
-            row["depth"], out.depth = normalise_depth(row["depth"])
-        except Exception as exc:
-            out.problems.append(f"sample {key}: cannot read the depth images: {exc}")
+    if isinstance(row.get("depth"), list) and row["depth"]:
+        if not all(is_encoded(d) for d in row["depth"]):
+            try:
+                row["depth"], out.depth = normalise_depth(row["depth"], out.depth_unit)
+            except Exception as exc:
+                out.problems.append(f"sample {key}: cannot read the depth images: {exc}")
+        elif out.depth_unit is not None:
+            row[DEPTH_UNIT_KEY] = out.depth_unit
     missing = out.missing
     if missing:
         out.problems.append(f"sample {key}: no member gives the field(s) {missing}" + "".join(
             f"; cannot map member {key}.{m.suffix} ({m.problem})" for m in out.unmapped))
     return out
+
+
+def _object_fields(out: MappedSample, value: dict[str, Any], names: Mapping[str, tuple[str, str | None]],
+                   keep_unknown: bool, member: str) -> dict[str, Any]:
+    """The fields of a JSON or npz object under their canonical names (``edge_semantics`` ->
+    ``wf_classifications``). Arrays become lists; fields of no HoHo meaning are kept from JSON
+    (small) and left out of npz archives (``mesh.npz``'s meshes), listed in ``unused_fields``."""
+    fields: dict[str, Any] = {}
+    for name, v in value.items():
+        canon = names.get(name, (name, None))[0]
+        if canon not in KNOWN_FIELDS:
+            if keep_unknown:
+                fields[name] = v
+            else:
+                out.unused_fields.append(f"{member}:{name}")
+            continue
+        if canon != name:
+            out.renamed[f"{member}:{name}"] = canon
+        fields[canon] = v.tolist() if isinstance(v, np.ndarray) else v
+    return fields
+
+
+def _colmap_from_files(out: MappedSample, files: dict[str, tuple[bytes, str | None]]) -> None:
+    """The COLMAP model given as its raw files -> the canonical ZIP field (``colmap_binary`` for
+    a binary model, ``colmap`` for a text one), as ``Scene.from_row`` reads it."""
+    lacking = [p for p in COLMAP_NEEDED if p not in files]
+    if lacking:
+        out.problems.append(f"sample {out.key}: the COLMAP model's files lack {lacking} "
+                            f"(has {sorted(files)})")
+        return
+    kinds = {ext if ext in ("bin", "txt") else ("txt" if _is_text(blob) else "bin") for blob, ext in files.values()}
+    if len(kinds) != 1:
+        out.problems.append(f"sample {out.key}: the COLMAP files mix binary and text ({sorted(files)})")
+        return
+    ext = kinds.pop()
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as zf:
+        for part, (blob, _) in files.items():
+            zf.writestr(f"{part}.{ext}", blob)
+    out.colmap_files = sorted(files)
+    _merge(out, {"colmap_binary" if ext == "bin" else "colmap": buf.getvalue()}, f"{out.key}.(COLMAP files)")
+
+
+def _is_text(blob: bytes) -> bool:
+    """A bare COLMAP file is text when it has no NUL byte (binary models start with uint64 counts)."""
+    return b"\x00" not in blob[:4096]
 
 
 def decode_sample(key: str, members: Mapping[str, Any], where: str = "<sample>", encoded: bool = False) -> dict:
@@ -234,16 +383,19 @@ def error_row(key: str, members: Mapping[str, Any], problem: str) -> dict:
     """The row standing for a sample that cannot be decoded: ``{"order_id", "__error__"}``
     (plus the GT fields of its JSON member when that decodes); logs ``problem``."""
     row: dict[str, Any] = {}
-    for suffix in ("meta.json", "json"):
-        if suffix not in members:
+    names = member_names()
+    for suffix in sorted(members):  # the JSON or npz objects (wireframe.npz) that decode
+        m = parse_member(suffix, names)
+        if m.field != "__meta__":
             continue
         try:
-            value = _decode(members[suffix], "json", "__meta__")
-            if isinstance(value, dict):
-                row = {k: value[k] for k in ("order_id", *ERROR_ROW_FIELDS) if k in value}
-        except Exception:  # the JSON itself is what is broken
-            row = {}
-        break
+            value = _decode(members[suffix], m.ext, "__meta__")
+        except Exception:  # the object itself is what is broken
+            continue
+        if isinstance(value, dict):
+            value = {names.get(k, (k, None))[0]: v for k, v in value.items()}
+            row.update({k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                        for k, v in value.items() if k in ("order_id", *ERROR_ROW_FIELDS) and k not in row})
     row.setdefault("order_id", key.rsplit("/", 1)[-1])
     row["order_id"] = str(row["order_id"])
     row[ERROR_KEY] = problem
@@ -252,16 +404,34 @@ def error_row(key: str, members: Mapping[str, Any], problem: str) -> dict:
 
 
 def _merge(out: MappedSample, fields: Mapping[str, Any], member: str) -> None:
+    """Add fields to the row; a field given twice is a problem unless both give the same value
+    (``wireframe.npz`` and ``mesh.npz`` may both hold ``edge_semantics``)."""
     for name, value in fields.items():
-        if name in out.row:
-            out.problems.append(f"member {member!r} repeats field {name!r}")
-        else:
+        if name not in out.row:
             out.row[name] = value
+        elif not _same(out.row[name], value):
+            out.problems.append(f"member {member!r} repeats field {name!r} with another value")
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, (bytes, bytearray, str)) or isinstance(b, (bytes, bytearray, str)):
+        return a == b
+    try:
+        return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+    except Exception:
+        return False
 
 
 def _order_views(out: MappedSample, views: dict[str, dict[str, Any]]) -> None:
     """Per-view members -> lists: by index, or by image id in the order of ``image_ids``."""
     ids = [str(i) for i in out.row.get("image_ids") or []]
+    tokens = {t for items in views.values() for t in items}
+    if "image_ids" not in out.row and tokens and not any(t.isdigit() for t in tokens):
+        # views keyed by image id and no image_ids member (the 2024 template): the ids are the
+        # tokens, sorted as the hub's image_ids are
+        ids = sorted(tokens)
+        out.row["image_ids"] = ids
+        out.derived_ids = True
     for name, items in views.items():
         tokens = list(items)
         if ids and all(t in ids for t in tokens):
@@ -306,6 +476,13 @@ def _decode(value: Any, ext: str | None, name: str, encoded: bool = False) -> An
             value = np.load(io.BytesIO(value), allow_pickle=False)
         arr = np.asarray(value)
         return arr if name in IMAGE_FIELDS else arr.tolist()
+    if ext == "npz":  # raw bytes, or already opened (datasets' webdataset reader gives an NpzFile)
+        if isinstance(value, (bytes, bytearray)):
+            with np.load(io.BytesIO(value), allow_pickle=False) as npz:
+                return {k: npz[k] for k in npz.files}
+        if hasattr(value, "files"):
+            return {k: value[k] for k in value.files}
+        return dict(value)
     if ext == "txt":
         return value.decode("utf-8").strip() if isinstance(value, (bytes, bytearray)) else str(value)
     raise DataError(f"unknown extension {ext!r}")
@@ -365,9 +542,11 @@ def guess_depth_unit(median: float, is_float: bool) -> str:
     return "m" if median < 200 else "cm" if median < 2000 else "mm"
 
 
-def depth_unit(arrays: list[np.ndarray]) -> tuple[str, bool, float]:
-    """``(unit, guessed, median of the valid raw values)`` of one sample's depth arrays (2-D):
-    ``S23DR_DEPTH_UNIT`` when set, else ``guess_depth_unit`` on every 7th pixel of every view."""
+def depth_unit(arrays: list[np.ndarray], named: str | None = None) -> tuple[str, str, float]:
+    """``(unit, basis, median of the valid raw values)`` of one sample's depth arrays (2-D). The
+    unit is ``S23DR_DEPTH_UNIT``'s when set (basis "env"), else the one the member's name gave
+    (``named``, basis "name": ``depthcm``), else ``guess_depth_unit`` on every 7th pixel of every
+    view (basis "guess")."""
     is_float = any(a.dtype.kind == "f" for a in arrays)
     sample = np.concatenate([a[::7, ::7].ravel() for a in arrays]).astype(np.float64)
     valid = sample[np.isfinite(sample) & (sample > 0)]
@@ -375,7 +554,11 @@ def depth_unit(arrays: list[np.ndarray]) -> tuple[str, bool, float]:
     fixed = os.environ.get(DEPTH_UNIT_ENV, "").strip().lower()
     if fixed and fixed not in DEPTH_SCALE_TO_MM:
         raise DataError(f"{DEPTH_UNIT_ENV}={fixed!r}: expected one of {sorted(DEPTH_SCALE_TO_MM)}")
-    return fixed or (guess_depth_unit(median, is_float) if valid.size else "mm"), not fixed, median
+    if fixed:
+        return fixed, "env", median
+    if named is not None:
+        return named, "name", median
+    return (guess_depth_unit(median, is_float) if valid.size else "mm"), "guess", median
 
 
 def _to_mm(a: np.ndarray, unit: str) -> np.ndarray:
@@ -384,29 +567,30 @@ def _to_mm(a: np.ndarray, unit: str) -> np.ndarray:
     return np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
 
 
-def depth_mm(arrays: list[np.ndarray]) -> list[np.ndarray]:
+def depth_mm(arrays: list[np.ndarray], named: str | None = None) -> list[np.ndarray]:
     """One sample's decoded depth arrays, in any unit -> 16-bit millimetre arrays, by the rule of
-    ``normalise_depth`` (what ``Scene.from_row`` applies to the depth of an encoded row)."""
+    ``normalise_depth`` (what ``Scene.from_row`` applies to the depth of an encoded row, with the
+    unit its layout named, ``DEPTH_UNIT_KEY``)."""
     arrays = [a[..., 0] if a.ndim == 3 else a for a in arrays]
-    unit = depth_unit(arrays)[0]
+    unit = depth_unit(arrays, named)[0]
     if unit == "mm" and all(a.dtype == np.uint16 for a in arrays):
         return arrays
     return [_to_mm(a, unit) for a in arrays]
 
 
-def normalise_depth(images: list[Any]) -> tuple[list[Any], DepthInfo]:
-    """Depth images -> 16-bit millimetre PIL images (unchanged when they already are)."""
+def normalise_depth(images: list[Any], named: str | None = None) -> tuple[list[Any], DepthInfo]:
+    """Depth images -> 16-bit millimetre PIL images (unchanged when they already are);
+    ``named``: the unit the members' name gave (``depth_unit``)."""
     arrays = [img if isinstance(img, np.ndarray) else np.asarray(_image(img)) for img in images]
     arrays = [a[..., 0] if a.ndim == 3 else a for a in arrays]
-    unit, guessed, median = depth_unit(arrays)
-    fixed = not guessed
+    unit, basis, median = depth_unit(arrays, named)
     pil16 = all(isinstance(img, Image.Image) and img.mode in ("I;16", "I;16L", "I;16B") for img in images)
     kinds = {f"{a.dtype}" for a in arrays}
     src = ("16-bit PNG" if pil16 else ", ".join(sorted(kinds)) + " "
            + ("array" if isinstance(images[0], np.ndarray) else getattr(images[0], "format", None) or "image"))
     if pil16 and unit == "mm":
-        return list(images), DepthInfo(src, unit, not fixed, median, False)
-    return [Image.fromarray(_to_mm(a, unit)) for a in arrays], DepthInfo(src, unit, not fixed, median, True)
+        return list(images), DepthInfo(src, unit, basis, median, False)
+    return [Image.fromarray(_to_mm(a, unit)) for a in arrays], DepthInfo(src, unit, basis, median, True)
 
 
 # --------------------------------------------------------------------------- hub rows

@@ -63,7 +63,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from ..data import part_of
+from ..data import add_members_arg, part_of
 from ..sample import Scene, SceneError
 from .candidates import RECOMMENDED, CandidateConfig, Candidates, find_candidates
 from .config import EDGE_FEATURES
@@ -426,6 +426,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("kind", choices=(*KINDS, "both"))
     ap.add_argument("--data", required=True, help="shard source (folder, glob, hub id) or synth:N[:VARIANT[:WxH]]")
+    add_members_arg(ap)
     ap.add_argument("--split", help="only the shards of this split (s23dr.data.list_shards)")
     ap.add_argument("--limit", type=int, help="the first N samples only")
     ap.add_argument("--num-shards", type=int, help="processes sharing the input (default: $WORLD_SIZE, else 1)")

@@ -546,6 +546,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m s23dr.pointnet.retrain", description=__doc__.split("\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="training source: shard folder/glob, hub id, or synth:N[:VARIANT[:WxH]]")
+    from ..data import add_members_arg
+
+    add_members_arg(ap)
     ap.add_argument("--split", help="split of --data to train on (e.g. train)")
     ap.add_argument("--tune-data", help="source of the tune rows (default: --data)")
     ap.add_argument("--tune-split", help="split to tune the thresholds on (e.g. validation)")
