@@ -102,6 +102,7 @@ class Plan:
     trust_remote_code: bool = False
     token: str | None = field(default=None, repr=False)  # params.json's; never logged
     net_server: bool | None = None  # the nets in this process for all workers (None: where CUDA is)
+    device: str = "auto"  # "auto": CUDA where available, after the first-sample check (s23dr.gpu_check)
 
 
 def default_method(weights: Path | None = None) -> str:
@@ -204,7 +205,16 @@ def make_demo(demo: Demo) -> Path:
         log.info("demo set: %s (cached)", folder)
         return folder
     from s23dr.data import write_shards
-    from s23dr.synth import make_row
+
+    try:
+        from s23dr.synth import make_row
+    except ModuleNotFoundError as exc:
+        if exc.name is None or not exc.name.startswith("s23dr"):
+            raise
+        log.error("no data to run on: no params.json here, no --data, and this repo has no synthetic generator "
+                  "for the demo (a submission repo made by s23dr.submit build). Run it with --data SOURCE, or "
+                  "with a params.json as the competition does")
+        raise SystemExit(2) from None
 
     log.info("making the demo set (%d synthetic scenes) in %s", demo.scenes, folder)
     rows = (make_row(demo.seed + i, variant=demo.variants[i % len(demo.variants)], image_size=demo.image_size)
@@ -261,6 +271,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--params", type=Path, help="params.json (default: ./params.json when present)")
     p.add_argument("--weights", type=weights_folder_arg, help="entry folder to run (vertex_net.*, edge_net.*, "
                                                               "*_tuned.json, entry.json; default: weights/)")
+    p.add_argument("--device", choices=("auto", "cuda", "cpu"), default="auto",
+                   help="where the nets run; auto (default): CUDA where there is a GPU, after the first sample "
+                        "gave the same wireframe on the GPU and on the CPU (else the CPU for the whole run)")
     p.add_argument("--net-server", action=argparse.BooleanOptionalAction, default=None,
                    help="run the nets once in this process, batched across the workers' scenes "
                         "(default: on where CUDA is available and there are several workers)")
@@ -275,7 +288,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
     fallback = None if (args.fallback or "").lower() in ("", "none") else args.fallback
     workers = args.workers or cpu_count()
     plan = _make_plan(args, params_path, method, fallback, workers)
-    return replace(plan, net_server=args.net_server)
+    return replace(plan, net_server=args.net_server, device=args.device)
 
 
 def _make_plan(args: argparse.Namespace, params_path: Path | None, method: str, fallback: str | None,
@@ -318,6 +331,14 @@ def run(plan: Plan):
     log.info("%s: %s -> %s with %s (fallback %s), %d workers, time limit %s",
              plan.mode, plan.source, ", ".join(map(str, plan.outputs)), plan.method, plan.fallback,
              plan.workers, f"{plan.time_limit:.0f} s" if plan.time_limit else "none")
+    if plan.mode == "competition" and Path(plan.source).exists():
+        offline()
+    if plan.device == "cuda" and plan.method.startswith("pointnet"):
+        import torch
+
+        if not torch.cuda.is_available():
+            log.error("--device cuda, but torch %s sees no GPU: use --device auto or cpu", torch.__version__)
+            raise SystemExit(2)
     try:
         # encoded: the images travel to the workers as their PNG bytes and are decoded there
         rows = iter(load(plan.source, plan.split, revision=plan.revision, token=plan.token,
@@ -328,7 +349,8 @@ def run(plan: Plan):
                   else f"{type(exc).__name__}: {exc}")
         raise SystemExit(1) from exc
     if first is not None:
-        check_first_row(first, plan)
+        if check_first_row(first, plan) and plan.device == "auto":
+            check_gpu(first, plan)
         rows = chain([first], rows)
     if plan.limit is not None:
         rows = islice(rows, plan.limit)
@@ -359,9 +381,38 @@ def run(plan: Plan):
     return summary
 
 
+def offline() -> None:
+    """The competition's data is here: no client may try the network (every ``connect()`` is
+    refused there), so the hub clients are told they are offline before they are imported."""
+    for name in ("HF_HUB_OFFLINE", "HF_DATASETS_OFFLINE"):
+        os.environ.setdefault(name, "1")
+
+
+def check_gpu(first: dict, plan: Plan) -> None:
+    """``--device auto`` where CUDA is available: the first sample on the GPU and on the CPU; the
+    run goes CPU-only (``S23DR_DEVICE=cpu``, inherited by the workers) when they disagree."""
+    if not plan.method.startswith("pointnet"):
+        return
+    from s23dr.pointnet.device import DEVICE_ENV, cuda_in_use
+
+    if not cuda_in_use():
+        return
+    from s23dr.gpu_check import check_first_sample
+
+    result = check_first_sample(first, plan.method)
+    if result.ok:
+        log.info("GPU check: %s (GPU %.2f s, CPU %.2f s); the nets run on CUDA", result.reason,
+                 result.gpu_seconds, result.cpu_seconds)
+        return
+    os.environ[DEVICE_ENV] = "cpu"
+    log.warning("GPU check: %s; the rest of the run is CPU-only", result.reason)
+
+
 def inspect_command(plan: Plan) -> str:
     """The ``inspect`` command line for the plan's source."""
     extra = "".join(f" --{k} {v}" for k, v in (("split", plan.split), ("revision", plan.revision)) if v)
+    members = os.environ.get("S23DR_MEMBERS")
+    extra += f" --members '{members}'" if members else ""
     return f"python -m s23dr.data inspect {plan.source}{extra} --n 3"
 
 
@@ -439,9 +490,15 @@ def _terminate(signum: int, _frame: Any) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
+    verbose = any(a in ("-v", "--verbose") for a in (sys.argv[1:] if argv is None else argv))
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname).1s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    from s23dr.bootstrap import ensure
+
+    ensure()  # before anything outside the standard library is imported: installs from packages/
+    args = parse_args(argv)
+    if args.device != "auto":
+        os.environ["S23DR_DEVICE"] = args.device  # s23dr.pointnet.device: here and in the workers
     previous = signal.signal(signal.SIGTERM, _terminate)
     from contextlib import nullcontext
 

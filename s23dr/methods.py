@@ -18,6 +18,7 @@ processes (forked or spawned) see it too.
 from __future__ import annotations
 
 import importlib
+import logging
 import os
 import sys
 from contextlib import contextmanager
@@ -95,15 +96,27 @@ def register(name: str) -> Callable[[Callable[[], Method]], Callable[[], Method]
     return deco
 
 
+#: providers whose import failed for want of a third-party package: prefix -> that package
+UNAVAILABLE: dict[str, str] = {}
+
+
 def _load_providers(name: str | None = None) -> None:
+    """Import the provider modules (of ``name``'s prefix, or all). One that needs a package this
+    interpreter lacks (torch for "pointnet" in a bare image) registers nothing: its methods are
+    unavailable, said once, and ``UNAVAILABLE`` names the package."""
     for prefix, mod in _PROVIDERS.items():
-        if name is not None and not name.startswith(prefix):
+        if (name is not None and not name.startswith(prefix)) or prefix in UNAVAILABLE:
             continue
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:
-            if exc.name is None or not mod.startswith(exc.name):
+            if exc.name and mod.startswith(exc.name):  # the provider module itself is absent
+                continue
+            top = (exc.name or "").split(".")[0]
+            if not top or top in ("s23dr", "handcrafted_baseline"):
                 raise
+            UNAVAILABLE[prefix] = top
+            logging.getLogger(__name__).warning("methods %s*: unavailable, package %r is not installed", prefix, top)
 
 
 def available() -> list[str]:

@@ -167,13 +167,18 @@ def _method(name: str):
 
 
 def default_start_method() -> str | None:
-    """``spawn`` where the workers may use CUDA (a GPU is visible, or this process has initialised
-    CUDA): a forked child cannot use its parent's CUDA context. Else None, the platform default
-    (fork on Linux: workers inherit the imported methods). Never imports torch just to ask."""
+    """``spawn`` where the workers may use CUDA (a GPU is visible and not turned off by
+    ``S23DR_DEVICE=cpu``, or this process has initialised CUDA): a forked child cannot use its
+    parent's CUDA context. Else ``fork`` on Linux (workers inherit the imported methods), the
+    platform default elsewhere. Never ``forkserver`` (Python 3.14's default on Linux): it talks to
+    its server over a socket, and the leaderboard refuses every ``connect()``. Never imports torch
+    just to ask."""
+    from .pointnet.device import cuda_initialised, wanted
+
     torch = sys.modules.get("torch")
-    if torch is None:
-        return None
-    return "spawn" if torch.cuda.is_initialized() or torch.cuda.is_available() else None
+    if torch is not None and (cuda_initialised() or (wanted() != "cpu" and torch.cuda.is_available())):
+        return "spawn"
+    return "fork" if sys.platform.startswith("linux") else None
 
 
 def _init_worker(server_args: tuple | None = None) -> None:
@@ -192,12 +197,10 @@ def _init_worker(server_args: tuple | None = None) -> None:
 
 
 def _cuda_available() -> bool:
-    """Whether torch sees a GPU (imports torch)."""
-    try:
-        import torch
-    except ImportError:
-        return False
-    return bool(torch.cuda.is_available())
+    """Whether the nets will run on a GPU (``pointnet.device.cuda_in_use``; may import torch)."""
+    from .pointnet.device import cuda_in_use
+
+    return cuda_in_use()
 
 
 class _ThreadLimit:

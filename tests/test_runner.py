@@ -150,11 +150,15 @@ def test_workers_are_spawned_where_cuda_may_be_used(monkeypatch):
 
     from s23dr import runner
 
+    monkeypatch.delenv("S23DR_DEVICE", raising=False)
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)
-    assert runner.default_start_method() is None
+    # fork, named: never the platform's forkserver (Python 3.14), whose socket the leaderboard refuses
+    assert runner.default_start_method() == "fork"
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     assert runner.default_start_method() == "spawn"
+    monkeypatch.setenv("S23DR_DEVICE", "cpu")  # script.py --device cpu, or the GPU check failed
+    assert runner.default_start_method() == "fork" and not runner._cuda_available()
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: True)
     assert runner.default_start_method() == "spawn"

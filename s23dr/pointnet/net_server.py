@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 class ServerConfig:
     """How the server batches and runs the forwards."""
 
-    device: str | None = None  # None: cuda when available, else cpu
+    device: str | None = None  # None: S23DR_DEVICE, else cuda when available (device.torch_device)
     batch_size: int = 4096  # patches per forward (a larger batch is split)
     max_patches: int = 32768  # a batch closes once it holds this many patches ...
     wait_s: float = 0.005  # ... or this long after its first request
@@ -91,10 +91,10 @@ class NetServer:
 
     @property
     def device(self):
-        import torch
+        from .device import torch_device
 
         if self._device is None:
-            self._device = torch.device(self.cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+            self._device = torch_device(self.cfg.device)
         return self._device
 
     def start(self) -> "NetServer":

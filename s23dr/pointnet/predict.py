@@ -103,7 +103,7 @@ class PipelineConfig:
     #: These layers are small: on the 2-core dev machine 1 thread was several times faster
     #: than 2 under load and no slower idle (benchmarks/profile_entry.py --threads, docs/RESULTS.md)
     threads: int | None = 1
-    device: str | None = None  # None: cuda when available
+    device: str | None = None  # None: S23DR_DEVICE, else cuda when available (device.torch_device)
     seed: int = 0
     candidates: CandidateConfig = RECOMMENDED  # the paper's Stage 1 plus the depth fallback
     vertex_patch: VertexPatchConfig = field(default_factory=VertexPatchConfig)
@@ -128,6 +128,7 @@ class PointNetPipeline:
         self.name = name
         self._vertex_net = None
         self._edge_net = None
+        self._device = None
         self._fallback = None
         self._fast: dict[int, tuple] = {}
         self.last_metrics: dict[str, float] = {}
@@ -136,9 +137,12 @@ class PointNetPipeline:
 
     @property
     def device(self):
-        import torch
+        """The nets' device, chosen once per pipeline (``device.torch_device``)."""
+        if self._device is None:
+            from .device import torch_device
 
-        return torch.device(self.cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+            self._device = torch_device(self.cfg.device)
+        return self._device
 
     def _load(self, name: str):
         """The net ``name`` on this pipeline's device, or, in a worker of a ``NetServer``, its
