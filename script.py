@@ -36,8 +36,13 @@ REPO = Path(__file__).resolve().parent
 WEIGHTS = REPO / "weights"
 #: weights/ globs the pointnet method needs, unless s23dr.pointnet.predict says (``weights_ready()``)
 POINTNET_GLOBS: tuple[str, ...] = ("vertex*.safetensors", "edge*.safetensors")
-COMPETITION_DATA_ENV = "S23DR_COMPETITION_DATA"  # overrides /tmp/data (tests)
+#: what the PointNet methods import when they run (an image may lack them: s23dr/bootstrap.py)
+POINTNET_PACKAGES: tuple[str, ...] = ("torch", "safetensors")
+COMPETITION_DATA_ENV = "S23DR_COMPETITION_DATA"  # overrides /tmp/data (tests, s23dr.submit check)
 CACHE_ENV = "S23DR_CACHE"  # overrides ~/.cache/s23dr
+#: a file that gets one JSON line per sample as it is written (method, reason, seconds):
+#: what ``s23dr.submit check`` reports per sample
+RUN_REPORT_ENV = "S23DR_RUN_REPORT"
 
 log = logging.getLogger("s23dr.script")
 
@@ -115,7 +120,7 @@ def default_method(weights: Path | None = None) -> str:
     if entry.is_file():
         name = json.loads(entry.read_text()).get("method")
         if name and name.startswith("pointnet") and not pointnet_ready(weights):
-            log.warning("%s names %s but the PointNet weights are missing", entry, name)
+            log.warning("%s names %s, which cannot run here (see above, or its weights are missing)", entry, name)
         elif name == "pointnet-tuned" and not (weights / "pointnet_tuned.json").is_file():
             log.warning("%s names pointnet-tuned but weights/pointnet_tuned.json is missing", entry)
             return "pointnet"
@@ -135,6 +140,12 @@ def pointnet_ready(weights: Path | None = None) -> bool:
     weights = weights if weights is not None else weights_dir()
     if not all(any(weights.glob(g)) for g in POINTNET_GLOBS):
         return False
+    from s23dr.bootstrap import importable
+
+    lacking = [m for m in POINTNET_PACKAGES if not importable(m)]
+    if lacking:
+        log.warning("methods pointnet*: unavailable, package %r is not installed", lacking[0])
+        return False
     from s23dr.methods import available
 
     if "pointnet" not in available():
@@ -143,6 +154,19 @@ def pointnet_ready(weights: Path | None = None) -> bool:
     predict = sys.modules.get("s23dr.pointnet.predict")
     ready = getattr(predict, "weights_ready", None)
     return bool(ready(weights)) if callable(ready) else True
+
+
+def entry_members(weights: Path) -> None:
+    """The member names of the data layout the entry was built for (``s23dr.submit build
+    --members``: ``entry.json``'s ``members``), where neither ``--members`` nor ``S23DR_MEMBERS``
+    gives them: the competition runs ``python script.py`` with no flags."""
+    entry = weights / "entry.json"
+    if os.environ.get("S23DR_MEMBERS") or not entry.is_file():
+        return
+    members = json.loads(entry.read_text()).get("members")
+    if members:
+        os.environ["S23DR_MEMBERS"] = str(members)
+        log.info("member names from %s: %s", entry, members)
 
 
 def weights_dir() -> Path:
@@ -359,11 +383,12 @@ def run(plan: Plan):
     total = (lambda: min(plan.limit, counter() or plan.limit)) if plan.limit is not None else counter
 
     primary = sorted(plan.outputs, key=lambda p: p.suffix.lower() == ".json")[0]
-    with SubmissionWriter(primary) as writer:
+    report = RunReport(os.environ.get(RUN_REPORT_ENV))
+    with SubmissionWriter(primary) as writer, report:
         summary = predict_rows(
             rows, plan.method, workers=plan.workers, time_limit=plan.time_limit, fallback=plan.fallback,
-            on_result=lambda r: (writer.write_wireframe(r.order_id, r.wireframe), watch.add(r)), total=total,
-            start=START, net_server=plan.net_server,
+            on_result=lambda r: (writer.write_wireframe(r.order_id, r.wireframe), watch.add(r), report.add(r)),
+            total=total, start=START, net_server=plan.net_server,
         )
     watch.finish()
     for other in plan.outputs:
@@ -427,6 +452,28 @@ def check_first_row(row: dict, plan: Plan) -> bool:
         log.error("FIRST SAMPLE UNREADABLE: %s. If the next ones fail too the submission will be empty rows: "
                   "run `%s` to see how each member was mapped", line, inspect_command(plan))
     return ok
+
+
+class RunReport:
+    """One JSON line per sample in the file ``S23DR_RUN_REPORT`` names (nothing when unset),
+    flushed as it goes, so a run killed at the time limit still says what it did."""
+
+    def __init__(self, path: str | None):
+        self.file = open(path, "a", encoding="utf-8") if path else None
+
+    def add(self, result: Any) -> None:
+        if self.file is not None:
+            self.file.write(json.dumps({"order_id": result.order_id, "method": result.method,
+                                        "failed": bool(result.failed), "reason": result.reason,
+                                        "seconds": round(float(result.seconds), 4)}) + "\n")
+            self.file.flush()
+
+    def __enter__(self) -> "RunReport":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.file is not None:
+            self.file.close()
 
 
 class ReadWatch:
@@ -497,6 +544,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ensure()  # before anything outside the standard library is imported: installs from packages/
     args = parse_args(argv)
+    entry_members(args.weights or weights_dir())
     if args.device != "auto":
         os.environ["S23DR_DEVICE"] = args.device  # s23dr.pointnet.device: here and in the workers
     previous = signal.signal(signal.SIGTERM, _terminate)

@@ -99,12 +99,22 @@ def installed_version(dist: str) -> str | None:
     return None
 
 
+def importable(module: str) -> bool:
+    """Whether ``module`` can be imported, found without importing it."""
+    if module in sys.modules:
+        return sys.modules[module] is not None
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def wanted(dists: list[str] | None = None, requirements: Path = REPO / "requirements.txt") -> list[Wanted]:
     """The runtime packages that are missing or too old, without importing any of them."""
     need = floors(requirements)
     out = []
     for dist in dists or list(RUNTIME):
-        if importlib.util.find_spec(RUNTIME[dist]) is None:
+        if not importable(RUNTIME[dist]):
             out.append(Wanted(dist, None, need.get(dist)))
             continue
         have, floor = installed_version(dist), need.get(dist)
@@ -151,10 +161,11 @@ def ensure(folder: Path = PACKAGES) -> list[str]:
     names = ", ".join(map(str, missing))
     where = (f"{folder} has no wheel for them" if folder.is_dir() else f"this repo has no {folder.name}/ folder")
     hard = [w for w in missing if w.dist in REQUIRED]
-    line = (f"missing packages: {names} ({where}); build the submission repo with its wheels: "
-            f"python -m s23dr.submit build --out DIR --wheels, or pip install them")
     if hard:
-        log.error("%s", line)
+        log.error("missing packages: %s (%s); build the submission repo with its wheels: python -m s23dr.submit "
+                  "build --out DIR --wheels, or pip install them", names, where)
         raise SystemExit(3)
-    log.warning("%s; the methods that need them are unavailable", line)
+    log.warning("missing packages: %s (%s); the methods that need them are unavailable%s", names, where,
+                " (torch is never in packages/: the leaderboard image brings its own)"
+                if any(w.dist == "torch" for w in missing) else "")
     return [w.dist for w in missing]

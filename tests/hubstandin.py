@@ -1,33 +1,62 @@
 """A faithful local stand-in of the Hugging Face Hub for end-to-end tests (issue 11).
 
 The real clients (``huggingface_hub``: ``HfApi``, ``HfFileSystem``, ``hf_hub_download``,
-``snapshot_download``; ``datasets.load_dataset(..., streaming=True)``) are routed here by their
-own means: ``HF_ENDPOINT`` plus tmp ``HF_HOME``/``HF_HUB_CACHE``/``HF_DATASETS_CACHE``, set in the
-environment of a subprocess (``StandinHub.env``). Nothing of the project is patched.
+``snapshot_download``, ``create_repo``, ``upload_file``, ``upload_folder``;
+``datasets.load_dataset(..., streaming=True)``) are routed here by their own means:
+``HF_ENDPOINT`` plus tmp ``HF_HOME``/``HF_HUB_CACHE``/``HF_DATASETS_CACHE``, set in the environment
+of a subprocess (``StandinHub.env``). Nothing of the project is patched.
 
-What is served (the subset of the Hub HTTP API these clients call, dataset repos only):
+What is served (the subset of the Hub HTTP API these clients call, model and dataset repos;
+``{type}`` is ``models`` or ``datasets``, ``{prefix}`` is empty for a model, ``datasets/`` for a dataset):
 
-- ``GET /api/datasets/{repo}[/revision/{rev}]``: dataset info (``id``, ``sha``, ``siblings``,
+- ``GET /api/{type}/{repo}[/revision/{rev}]``: repo info (``id``, ``sha``, ``siblings``,
   ``cardData`` from the README's YAML, ``gated``, ``private``, ``lastModified``, ...).
-- ``GET /api/datasets/{repo}/tree/{rev}[/{path}]``: ``recursive``/``expand``, cursor pagination
+- ``GET /api/{type}/{repo}/tree/{rev}[/{path}]``: ``recursive``/``expand``, cursor pagination
   through a ``Link: <...>; rel="next"`` header (``page_size`` entries, 50 with ``expand``).
-- ``POST /api/datasets/{repo}/paths-info/{rev}`` (form or JSON body), ``GET .../refs``,
-  ``GET .../commits/{rev}``, ``GET /api/whoami-v2``.
-- ``HEAD``/``GET /datasets/{repo}/resolve/{rev}/{path}``: small text files answered directly
-  (``ETag`` = git blob id); LFS files (tar, parquet, images, ... or >= 10 MiB) answered with a 302
-  to ``/repos/{repo}/{sha256}`` on a second "CDN" server (another port, so ``httpx`` drops the
-  ``Authorization`` header as it does for the real CDN) with ``X-Linked-Etag``/``X-Linked-Size``. Both carry ``X-Repo-Commit``,
+- ``POST /api/{type}/{repo}/paths-info/{rev}`` (form or JSON body), ``GET .../refs``,
+  ``GET .../commits/{rev}`` (the parent chain), ``GET /api/whoami-v2``.
+- ``HEAD``/``GET /{prefix}{repo}/resolve/{rev}/{path}``: small text files answered directly
+  (``ETag`` = git blob id); LFS files answered with a 302 to ``/repos/{repo}/{sha256}`` on a second
+  "CDN" server (another port, so ``httpx`` drops the ``Authorization`` header as it does for the
+  real CDN) with ``X-Linked-Etag``/``X-Linked-Size``. Both carry ``X-Repo-Commit``,
   ``Accept-Ranges: bytes`` and honour ``Range`` (206 / 416).
 - Revisions: ``main`` plus any extra branch/tag (``refs/convert/parquet`` included), addressed by
-  name (URL-encoded ``refs%2Fconvert%2Fparquet`` or not) or by their fake 40-hex commit sha.
+  name (URL-encoded ``refs%2Fconvert%2Fparquet`` or not) or by their fake 40-hex commit sha (any
+  commit of the history, not only branch heads).
+- Writes, as ``create_repo`` / ``upload_file`` / ``upload_folder`` send them:
+  ``POST /api/repos/create`` (JSON ``name``, ``organization``, ``type``, ``visibility``/``private``:
+  an empty repo whose "initial commit" holds the Hub's ``.gitattributes``; 409 when it exists);
+  ``POST /api/validate-yaml`` (the README card); ``POST /api/{type}/{repo}/preupload/{rev}``
+  (``uploadMode`` "lfs" for a path the revision's ``.gitattributes`` puts in LFS or a file of
+  10 MiB or more, else "regular"; ``oid`` of the file already there, ``shouldIgnore`` false);
+  the LFS batch API ``POST /{prefix}{repo}.git/info/lfs/objects/batch`` (``transfer`` "basic":
+  an ``upload`` action, a ``PUT`` to ``/lfs-upload/...`` on the CDN server that checks size and
+  sha256, and a ``verify`` action ``POST .../objects/verify``; an object the repo already holds
+  gets no action) and ``POST /api/{type}/{repo}/commit/{branch}`` (NDJSON ``header``, ``file``
+  (base64), ``lfsFile``, ``deletedFile``, ``deletedFolder``: a new commit whose parent is the
+  branch head, every untouched file kept).
 - Errors as the Hub sends them (``X-Error-Code``/``X-Error-Message`` + JSON ``error``): unknown or
   private repo -> 401 ``RepoNotFound`` (no token) / 404 (token); gated repo file without access ->
   401 ``GatedRepo`` (no token) / 403 ``GatedRepo`` (other token), while its metadata (info, tree)
   and its ``README.md``/``.gitattributes`` stay public; unknown revision -> 404
-  ``RevisionNotFound``; unknown file -> 404 ``EntryNotFound``.
+  ``RevisionNotFound``; unknown file -> 404 ``EntryNotFound``; an ``lfsFile`` whose object was
+  never uploaded, or a regular file of 10 MiB or more -> 400; a stale ``parentCommit`` -> 412.
+  Any other route is answered 404 and listed in ``unserved``.
 
-Auth model: any bearer token is a valid user; a gated/private repo grants access only to the
-token given in ``add_dataset``. Tokens are never logged or stored in ``requests``.
+Xet: the stand-in serves no Xet storage (no ``xet-write-token``, no CAS). ``huggingface_hub`` 2.7
+with ``hf_xet`` installed does not ask the server: it uploads every "lfs" file through Xet and
+never falls back to the LFS batch API, so ``env()`` sets its own switch ``HF_HUB_DISABLE_XET=1``
+(``env(xet=True)`` leaves it out: an upload then stops at the unserved ``xet-write-token`` route).
+
+Auth model: any bearer token is the user ``standin-user`` (role "write"). Reading a gated/private
+repo needs the token given in ``add_dataset``/``add_model`` or the one that created it; creating a
+repo, preuploading, LFS batch/verify and committing need a token (401 without) and, but for
+creating, the repo owner's (403 for another; a repo added without a token has no owner). Tokens
+are kept in memory only: never logged, never in ``records``, never on disk.
+
+Storage: files are content-addressed under ``root/store`` (``blobs/{git blob id}`` for regular
+files, ``lfs/{sha256}`` for LFS objects); every commit is an in-memory file map onto them (or onto
+the folders given to ``add_*``), so what a push stored comes back byte-identical.
 
 ``env()`` also points ``HTTP(S)_PROXY`` at the stand-in (with ``NO_PROXY=127.0.0.1``): a request
 to any other host (e.g. ``datasets``' download counter on S3) never leaves the machine, it is
@@ -41,6 +70,7 @@ loading-script repo like ``usm3d/hoho25k`` with webdataset tars, and a plain par
 from __future__ import annotations
 
 import base64
+import binascii
 import hashlib
 import io
 import json
@@ -48,7 +78,8 @@ import os
 import re
 import tarfile
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field as _field
+from datetime import datetime, timezone
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -58,6 +89,7 @@ __all__ = [
     "StandinHub",
     "Request",
     "fake_sha",
+    "hub_gitattributes",
     "make_script_repo",
     "make_parquet_repo",
     "parquet_features",
@@ -75,7 +107,30 @@ LFS_SUFFIXES = (
 )
 #: Files of a gated repo that anyone may read (the card must be readable before asking access).
 PUBLIC_IN_GATED = ("README.md", ".gitattributes")
+REPO_TYPES = ("model", "dataset")
+_URL_PREFIX = {"model": "", "dataset": "datasets/"}
 _PROXY_VARS = ("http_proxy", "https_proxy", "all_proxy", "no_proxy")
+_NOT_FOUND = "Sorry, we can't find the page you are looking for."
+_UNAUTHENTICATED = "Invalid username or password."
+USER = "standin-user"
+
+#: The LFS patterns of the ``.gitattributes`` the Hub writes into a new model repo.
+_MODEL_LFS = (
+    "*.7z", "*.arrow", "*.bin", "*.bz2", "*.ckpt", "*.ftz", "*.gz", "*.h5", "*.joblib", "*.lfs.*",
+    "*.mlmodel", "*.model", "*.msgpack", "*.npy", "*.npz", "*.onnx", "*.ot", "*.parquet", "*.pb",
+    "*.pickle", "*.pkl", "*.pt", "*.pth", "*.rar", "*.safetensors", "saved_model/**/*", "*.tar.*",
+    "*.tar", "*.tflite", "*.tgz", "*.wasm", "*.xz", "*.zip", "*.zst", "*tfevents*",
+)
+#: What a new dataset repo's ``.gitattributes`` adds to the model one.
+_DATASET_LFS = (
+    ("", ("*.lz4", "*.mds")),
+    ("# Audio files - uncompressed", ("*.pcm", "*.sam", "*.raw")),
+    ("# Audio files - compressed", ("*.aac", "*.flac", "*.mp3", "*.ogg", "*.wav")),
+    ("# Image files - uncompressed", ("*.bmp", "*.gif", "*.png", "*.tiff")),
+    ("# Image files - compressed", ("*.jpg", "*.jpeg", "*.webp")),
+    ("# Video files - compressed", ("*.mp4", "*.webm")),
+)
+_LFS_ATTRS = " filter=lfs diff=lfs merge=lfs -text\n"
 
 
 def fake_sha(*parts: str) -> str:
@@ -83,8 +138,83 @@ def fake_sha(*parts: str) -> str:
     return hashlib.sha1("\0".join(parts).encode()).hexdigest()
 
 
+def hub_gitattributes(repo_type: str = "model") -> str:
+    """The ``.gitattributes`` the Hub's "initial commit" writes into a new ``repo_type`` repo."""
+    text = "".join(p + _LFS_ATTRS for p in _MODEL_LFS)
+    if repo_type == "dataset":
+        for title, patterns in _DATASET_LFS:
+            text += (title + "\n" if title else "") + "".join(p + _LFS_ATTRS for p in patterns)
+    return text
+
+
 def _git_blob_id(data: bytes) -> str:
     return hashlib.sha1(b"blob %d\0" % len(data) + data).hexdigest()
+
+
+def _lfs_pointer(sha256: str, size: int) -> bytes:
+    return f"version https://git-lfs.github.com/spec/v1\noid sha256:{sha256}\nsize {size}\n".encode()
+
+
+def _repo_object_id(kind: str, repo_id: str) -> str:
+    """The Hub's 24-hex ``_id`` of a repo (a dataset's as it always was here)."""
+    return (fake_sha("id", repo_id) if kind == "dataset" else fake_sha("id", kind, repo_id))[:24]
+
+
+def _now() -> str:
+    t = datetime.now(timezone.utc)
+    return t.strftime("%Y-%m-%dT%H:%M:%S.") + f"{t.microsecond // 1000:03d}Z"
+
+
+# ----------------------------------------------------------------------------- .gitattributes
+
+
+def _attr_regex(pattern: str) -> re.Pattern[str]:
+    """A ``.gitattributes`` pattern as a regex over repo paths: a pattern with no ``/`` matches the
+    base name at any depth, one with a ``/`` is anchored at the root (``**`` spans folders)."""
+    anchored = "/" in pattern.rstrip("/")
+    p, out, i = pattern.strip("/"), "", 0
+    while i < len(p):
+        if p.startswith("**/", i):
+            out, i = out + "(?:.*/)?", i + 3
+        elif p.startswith("/**", i) and i + 3 == len(p):
+            out, i = out + "/.*", i + 3
+        elif p.startswith("**", i):
+            out, i = out + ".*", i + 2
+        elif p[i] == "*":
+            out, i = out + "[^/]*", i + 1
+        elif p[i] == "?":
+            out, i = out + "[^/]", i + 1
+        elif p[i] == "[" and p.find("]", i + 2) > 0:
+            j = p.find("]", i + 2)
+            cls = p[i + 1:j]
+            out, i = out + "[" + ("^" + cls[1:] if cls.startswith("!") else cls) + "]", j + 1
+        else:
+            out, i = out + re.escape(p[i]), i + 1
+    return re.compile(out if anchored else "(?:.*/)?" + out)
+
+
+def _lfs_rules(text: str) -> list[tuple[re.Pattern[str], bool]]:
+    """The ``filter`` rules of a ``.gitattributes`` (later rules win, as in git)."""
+    rules = []
+    for line in text.splitlines():
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        pattern, *attrs = line.split()
+        for a in attrs:
+            if a == "filter=lfs":
+                rules.append((_attr_regex(pattern), True))
+            elif a in ("-filter", "!filter") or (a.startswith("filter=") and a != "filter=lfs"):
+                rules.append((_attr_regex(pattern), False))
+    return rules
+
+
+def _in_lfs(rules: list[tuple[re.Pattern[str], bool]], path: str) -> bool:
+    lfs = False
+    for rx, value in rules:
+        if rx.fullmatch(path):
+            lfs = value
+    return lfs
 
 
 # ----------------------------------------------------------------------------- repo model
@@ -100,13 +230,31 @@ class _File:
     pointer_size: int = 0
 
 
+def _regular(path: str, data: bytes, source: Path) -> _File:
+    return _File(path, len(data), _git_blob_id(data), None, source)
+
+
+def _lfs(path: str, sha256: str, size: int, source: Path) -> _File:
+    pointer = _lfs_pointer(sha256, size)
+    return _File(path, size, _git_blob_id(pointer), sha256, source, len(pointer))
+
+
 @dataclass
 class _Revision:
-    name: str
+    """A commit: its file map (a snapshot) and what it says of itself."""
+
+    name: str  # the branch/tag it was made on (or is served as)
     sha: str
     files: dict[str, _File]
     dirs: set[str]
     card_data: dict[str, Any]
+    title: str = "Upload dataset"
+    message: str = ""
+    date: str = LAST_MODIFIED
+    parent: str | None = None
+    added: tuple[str, ...] = ()
+    modified: tuple[str, ...] = ()
+    deleted: tuple[str, ...] = ()
 
     def tree_id(self, d: str) -> str:
         return fake_sha("tree", self.sha, d)
@@ -114,48 +262,63 @@ class _Revision:
 
 @dataclass
 class _Repo:
+    kind: str  # "model" or "dataset"
     repo_id: str
     gated: bool | str
     private: bool
-    token: str | None
-    revisions: dict[str, _Revision]
+    token: str | None  # the token that reads a gated/private repo and owns it (may write)
+    revisions: dict[str, _Revision]  # refs: branch/tag name -> head
+    history: dict[str, _Revision] = _field(default_factory=dict)  # every commit, by sha
+    lfs_objects: dict[str, Path] = _field(default_factory=dict)  # LFS objects the repo holds: sha256 -> file
+    created_at: str = LAST_MODIFIED
 
     def find_revision(self, rev: str) -> _Revision | None:
         if rev in self.revisions:
             return self.revisions[rev]
-        for r in self.revisions.values():
+        for r in self.history.values():
             if len(rev) >= 7 and r.sha.startswith(rev.lower()):
                 return r
         return None
 
+    @property
+    def url_path(self) -> str:
+        return _URL_PREFIX[self.kind] + self.repo_id
 
-def _scan(repo_id: str, name: str, folder: Path) -> _Revision:
+
+def _layout(files: Mapping[str, _File]) -> tuple[set[str], dict[str, Any]]:
+    """The folders of a file map and the card data of its ``README.md``."""
+    dirs: set[str] = set()
+    for rel in files:
+        parent = rel.rpartition("/")[0]
+        while parent and parent not in dirs:
+            dirs.add(parent)
+            parent = parent.rpartition("/")[0]
+    card: dict[str, Any] = {}
+    if "README.md" in files:
+        try:
+            card = _card_yaml(files["README.md"].source.read_text(encoding="utf-8"))
+        except Exception:  # a card the Hub could not parse has no card data
+            card = {}
+    return dirs, card
+
+
+def _scan(repo_id: str, name: str, folder: Path, title: str = "Upload dataset") -> _Revision:
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"not a folder: {folder}")
     files: dict[str, _File] = {}
-    dirs: set[str] = set()
     for p in sorted(folder.rglob("*")):
         if not p.is_file() or ".git" in p.relative_to(folder).parts:
             continue
         rel = p.relative_to(folder).as_posix()
         data = p.read_bytes()
-        parent = rel.rpartition("/")[0]
-        while parent:
-            dirs.add(parent)
-            parent = parent.rpartition("/")[0]
         if rel.lower().endswith(LFS_SUFFIXES) or len(data) >= LFS_THRESHOLD:
-            sha256 = hashlib.sha256(data).hexdigest()
-            pointer = (f"version https://git-lfs.github.com/spec/v1\noid sha256:{sha256}\n"
-                       f"size {len(data)}\n").encode()
-            files[rel] = _File(rel, len(data), _git_blob_id(pointer), sha256, p, len(pointer))
+            files[rel] = _lfs(rel, hashlib.sha256(data).hexdigest(), len(data), p)
         else:
-            files[rel] = _File(rel, len(data), _git_blob_id(data), None, p)
+            files[rel] = _regular(rel, data, p)
     sha = fake_sha("commit", repo_id, name, *(f"{f.path}:{f.blob_id}" for f in files.values()))
-    card: dict[str, Any] = {}
-    if "README.md" in files:
-        card = _card_yaml(files["README.md"].source.read_text(encoding="utf-8"))
-    return _Revision(name, sha, files, dirs, card)
+    dirs, card = _layout(files)
+    return _Revision(name, sha, files, dirs, card, title=title, added=tuple(files))
 
 
 def _card_yaml(text: str) -> dict[str, Any]:
@@ -166,6 +329,14 @@ def _card_yaml(text: str) -> dict[str, Any]:
         return {}
     data = yaml.safe_load(m.group(1))
     return data if isinstance(data, dict) else {}
+
+
+def _valid_path(path: Any) -> str:
+    """A repo path as a commit may name it (400 otherwise)."""
+    if not isinstance(path, str) or not path or path.startswith("/") or path.endswith("/") \
+            or any(s in ("", ".", "..") for s in path.split("/")) or path.split("/")[0] == ".git":
+        raise _Reply(400, message=f"Invalid path in commit: {path!r}")
+    return path
 
 
 @dataclass(frozen=True)
@@ -182,17 +353,19 @@ class Request:
     repo_id: str | None = None
     file: str | None = None  # repo file whose content this request transferred (GET 200/206)
     raw_path: str = ""  # the path as sent (revisions URL-encoded, e.g. refs%2Fconvert%2Fparquet)
+    repo_type: str | None = None  # "model" or "dataset" when the route names a repo
+    route: str | None = None  # the route that answered (e.g. "api.commit"); None: unserved
 
 
 class _Reply(Exception):
     def __init__(self, status: int, headers: dict[str, str] | None = None, body: bytes = b"",
-                 error_code: str | None = None, message: str | None = None):
+                 error_code: str | None = None, message: str | None = None, extra: dict[str, Any] | None = None):
         super().__init__(status)
         self.status, self.headers, self.body = status, dict(headers or {}), body
         if message is not None:
             self.headers.setdefault("Content-Type", "application/json; charset=utf-8")
             self.headers["X-Error-Message"] = message
-            self.body = json.dumps({"error": message}).encode()
+            self.body = json.dumps({"error": message, **(extra or {})}).encode()
         if error_code is not None:
             self.headers["X-Error-Code"] = error_code
 
@@ -201,16 +374,17 @@ class _Reply(Exception):
 
 
 class StandinHub:
-    """Context manager serving dataset repos on 127.0.0.1 like the Hugging Face Hub.
+    """Context manager serving model and dataset repos on 127.0.0.1 like the Hugging Face Hub.
 
     ``with StandinHub(tmp_path / "hub") as hub: hub.add_dataset("o/n", folder)``; run the clients in
-    a subprocess with ``env=hub.env()``. ``root`` holds the tmp ``HF_HOME``.
+    a subprocess with ``env=hub.env()``. ``root`` holds the tmp ``HF_HOME`` and the pushed content.
     """
 
     def __init__(self, root: str | os.PathLike[str], *, page_size: int = 1000):
         self.root = Path(root)
         self.page_size = page_size
-        self._repos: dict[str, _Repo] = {}
+        self._repos: dict[tuple[str, str], _Repo] = {}
+        self._grants: dict[tuple[str, str, str], int] = {}  # LFS uploads allowed: (kind, repo, oid) -> size
         self._records: list[Request] = []
         self._lock = threading.Lock()
         self._hub: ThreadingHTTPServer | None = None
@@ -220,6 +394,8 @@ class StandinHub:
     # -- lifecycle
     def __enter__(self) -> "StandinHub":
         self.root.mkdir(parents=True, exist_ok=True)
+        for sub in ("blobs", "lfs", "tmp"):
+            (self.store / sub).mkdir(parents=True, exist_ok=True)
         self._hub = _Server(("127.0.0.1", 0), _Handler, self, "hub")
         self._cdn = _Server(("127.0.0.1", 0), _Handler, self, "cdn")
         for srv in (self._hub, self._cdn):
@@ -247,6 +423,11 @@ class StandinHub:
         assert self._cdn is not None, "use StandinHub as a context manager"
         return f"http://127.0.0.1:{self._cdn.server_address[1]}"
 
+    @property
+    def store(self) -> Path:
+        """Where pushed content lies: ``blobs/{git blob id}``, ``lfs/{sha256}``."""
+        return self.root / "store"
+
     # -- repos
     def add_dataset(self, repo_id: str, folder: str | os.PathLike[str], *, gated: bool | str = False,
                     private: bool = False, token: str | None = None,
@@ -255,27 +436,46 @@ class StandinHub:
 
         ``revisions`` adds other branches/tags (e.g. ``{"v1.0": dir, "refs/convert/parquet": dir}``).
         ``gated`` (True -> ``"auto"``, or ``"manual"``) / ``private`` repos are readable with ``token``
-        only. Folders are scanned now: do not change them afterwards.
+        only; ``token`` also owns the repo (may commit to it). Folders are scanned now: do not change
+        them afterwards.
         """
+        return self._add("dataset", repo_id, folder, gated=gated, private=private, token=token,
+                         revisions=revisions)
+
+    def add_model(self, repo_id: str, folder: str | os.PathLike[str], *, gated: bool | str = False,
+                  private: bool = False, token: str | None = None,
+                  revisions: Mapping[str, str | os.PathLike[str]] | None = None) -> dict[str, str]:
+        """Serve ``folder`` as model repo ``repo_id``, as ``add_dataset`` does a dataset."""
+        return self._add("model", repo_id, folder, gated=gated, private=private, token=token,
+                         revisions=revisions)
+
+    def _add(self, kind: str, repo_id: str, folder: str | os.PathLike[str], *, gated: bool | str,
+             private: bool, token: str | None,
+             revisions: Mapping[str, str | os.PathLike[str]] | None) -> dict[str, str]:
         if repo_id.count("/") != 1:
             raise ValueError(f"repo_id must be 'owner/name': {repo_id!r}")
         if (gated or private) and not token:
             raise ValueError("a gated or private repo needs the token that may read it")
-        revs = {"main": _scan(repo_id, "main", Path(folder))}
+        title = f"Upload {kind}"
+        revs = {"main": _scan(repo_id, "main", Path(folder), title)}
         for name, f in (revisions or {}).items():
-            revs[name] = _scan(repo_id, name, Path(f))
+            revs[name] = _scan(repo_id, name, Path(f), title)
         g: bool | str = ("auto" if gated is True else gated) or False
+        repo = _Repo(kind, repo_id, g, private, token, revs, history={r.sha: r for r in revs.values()})
+        for r in revs.values():
+            repo.lfs_objects.update({f.sha256: f.source for f in r.files.values() if f.sha256})
         with self._lock:
-            self._repos[repo_id] = _Repo(repo_id, g, private, token, revs)
+            self._repos[(kind, repo_id)] = repo
         return {name: r.sha for name, r in revs.items()}
 
     # -- client environment
     def env(self, token: str | None = None, *, home: str | os.PathLike[str] | None = None,
-            base: Mapping[str, str] | None = None) -> dict[str, str]:
+            base: Mapping[str, str] | None = None, xet: bool = False) -> dict[str, str]:
         """Environment for a client subprocess: this hub as endpoint, tmp caches, ``HF_TOKEN`` if given.
 
         Starts from ``base`` (default ``os.environ``) minus every ``HF_*``/``HUGGINGFACE_*`` and proxy
-        variable. ``home`` overrides the ``HF_HOME`` folder (default ``root/hf_home``).
+        variable. ``home`` overrides the ``HF_HOME`` folder (default ``root/hf_home``). Unless ``xet``,
+        ``HF_HUB_DISABLE_XET=1``: the stand-in serves no Xet storage (see the module docstring).
         """
         src = dict(os.environ if base is None else base)
         env = {k: v for k, v in src.items()
@@ -292,6 +492,8 @@ class StandinHub:
             "HF_HUB_OFFLINE": "0",
             "HF_UPDATE_DOWNLOAD_COUNTS": "0",  # datasets would HEAD s3.amazonaws.com otherwise
         })
+        if not xet:
+            env["HF_HUB_DISABLE_XET"] = "1"
         for var in ("http_proxy", "https_proxy", "all_proxy"):
             env[var] = env[var.upper()] = self.url
         env["no_proxy"] = env["NO_PROXY"] = "127.0.0.1"
@@ -316,6 +518,11 @@ class StandinHub:
         """URLs of requests to other hosts (caught by the proxy, answered 403)."""
         return [r.path for r in self.records if r.server == "proxy" and r.status == 403]
 
+    @property
+    def unserved(self) -> list[tuple[str, str]]:
+        """``(method, path)`` of the requests to the hub or CDN that no route served (answered 404/405)."""
+        return [(r.method, r.path) for r in self.records if r.server != "proxy" and r.route is None]
+
     def fetched(self, repo_id: str | None = None) -> list[str]:
         """Repo file paths whose content was transferred (GET 200/206), in order, repeats kept."""
         return [r.file for r in self.records
@@ -330,24 +537,67 @@ class StandinHub:
         with self._lock:
             self._records.append(rec)
 
+    # -- what a repo holds (for tests)
+    def _known(self, repo_id: str, repo_type: str | None) -> _Repo:
+        with self._lock:
+            found = [r for (k, i), r in self._repos.items() if i == repo_id and repo_type in (None, k)]
+        if len(found) != 1:
+            raise KeyError(f"{len(found)} repos {repo_id!r} of type {repo_type or 'any'}: name repo_type")
+        return found[0]
+
+    def _rev_files(self, repo_id: str, rev: str, repo_type: str | None) -> dict[str, _File]:
+        r = self._known(repo_id, repo_type).find_revision(rev)
+        if r is None:
+            raise KeyError(f"{repo_id}: no revision {rev!r}")
+        return r.files
+
+    def lfs_paths(self, repo_id: str, rev: str = "main", *, repo_type: str | None = None) -> list[str]:
+        """The files of ``rev`` stored as LFS pointers, sorted."""
+        return sorted(p for p, f in self._rev_files(repo_id, rev, repo_type).items() if f.sha256)
+
+    def regular_paths(self, repo_id: str, rev: str = "main", *, repo_type: str | None = None) -> list[str]:
+        """The files of ``rev`` stored as regular git blobs, sorted."""
+        return sorted(p for p, f in self._rev_files(repo_id, rev, repo_type).items() if not f.sha256)
+
+    def commits(self, repo_id: str, rev: str = "main", *, repo_type: str | None = None) -> list[dict[str, Any]]:
+        """The commits reachable from ``rev``, newest first (as ``list_repo_commits``): ``oid``,
+        ``parent``, ``summary``, ``description``, ``date``, ``added``/``modified``/``deleted`` and
+        ``files`` (all three, sorted)."""
+        repo = self._known(repo_id, repo_type)
+        r, out = repo.find_revision(rev), []
+        while r is not None:
+            out.append({"oid": r.sha, "parent": r.parent, "summary": r.title, "description": r.message,
+                        "date": r.date, "added": sorted(r.added), "modified": sorted(r.modified),
+                        "deleted": sorted(r.deleted), "files": sorted({*r.added, *r.modified, *r.deleted})})
+            r = repo.history.get(r.parent) if r.parent else None
+        return out
+
     # -- request handling (called from server threads)
     def _lfs_lookup(self, repo_id: str, sha256: str) -> _File | None:
         with self._lock:
-            repo = self._repos.get(repo_id)
-        for rev in repo.revisions.values() if repo else ():
-            for f in rev.files.values():
-                if f.sha256 == sha256:
-                    return f
+            repos = [r for (_, i), r in self._repos.items() if i == repo_id]
+        for repo in repos:
+            for rev in list(repo.history.values()):
+                for f in rev.files.values():
+                    if f.sha256 == sha256:
+                        return f
         return None
 
-    def _repo(self, repo_id: str, token: str | None) -> _Repo:
+    def _repo(self, kind: str, repo_id: str, token: str | None) -> _Repo:
         with self._lock:
-            repo = self._repos.get(repo_id)
+            repo = self._repos.get((kind, repo_id))
         if repo is None or (repo.private and token != repo.token):
             if token:
                 raise _Reply(404, error_code="RepoNotFound", message="Repository not found")
-            raise _Reply(401, error_code="RepoNotFound", message="Invalid username or password.")
+            raise _Reply(401, error_code="RepoNotFound", message=_UNAUTHENTICATED)
         return repo
+
+    @staticmethod
+    def _check_writer(repo: _Repo, token: str | None) -> None:
+        if not token:  # a readable (public) repo: the Hub answers 401, which clients read as not found
+            raise _Reply(401, error_code="RepoNotFound", message=_UNAUTHENTICATED)
+        if token != repo.token:
+            raise _Reply(403, message=f"You don't have the rights to write to {repo.kind} {repo.repo_id}")
 
     @staticmethod
     def _check_gate(repo: _Repo, token: str | None, path: str) -> None:
@@ -355,10 +605,10 @@ class StandinHub:
             return
         if token:
             raise _Reply(403, error_code="GatedRepo", message=(
-                f"Access to dataset {repo.repo_id} is restricted and you are not in the authorized list. "
-                f"Visit https://huggingface.co/datasets/{repo.repo_id} to ask for access."))
+                f"Access to {repo.kind} {repo.repo_id} is restricted and you are not in the authorized list. "
+                f"Visit https://huggingface.co/{repo.url_path} to ask for access."))
         raise _Reply(401, error_code="GatedRepo", message=(
-            f"Access to dataset {repo.repo_id} is restricted. You must have access to it and be "
+            f"Access to {repo.kind} {repo.repo_id} is restricted. You must have access to it and be "
             "authenticated to access it. Please log in."))
 
     @staticmethod
@@ -378,7 +628,7 @@ class StandinHub:
         return segments[0], segments[1:]
 
     def _entry(self, rev: _Revision, path: str, expand: bool) -> dict[str, Any]:
-        last = {"id": rev.sha, "title": "Upload dataset", "date": LAST_MODIFIED}
+        last = {"id": rev.sha, "title": rev.title, "date": rev.date}
         if path in rev.files:
             f = rev.files[path]
             e: dict[str, Any] = {"type": "file", "oid": f.blob_id, "size": f.size, "path": f.path}
@@ -407,44 +657,71 @@ class StandinHub:
                    token: str | None) -> tuple[int, dict[str, str], bytes, dict[str, Any]]:
         """``/api/...``: returns (status, headers, body, record extras)."""
         if segs == ["whoami-v2"]:
+            h.route = "api.whoami"
             if not token:
                 raise _Reply(401, message="Invalid credentials in Authorization header")
-            return _json({"type": "user", "name": "standin-user", "fullname": "Stand-in User",
-                          "auth": {"type": "access_token", "accessToken": {"role": "read"}}}) + ({},)
+            return _json({"type": "user", "name": USER, "fullname": "Stand-in User", "orgs": [],
+                          "auth": {"type": "access_token", "accessToken": {"role": "write"}}}) + ({},)
+        if segs == ["repos", "create"] and method == "POST":
+            h.route = "api.create"
+            return self._create_repo(h, token)
+        if segs == ["validate-yaml"] and method == "POST":
+            h.route = "api.validate-yaml"
+            return _validate_yaml(h.json_body())
         if len(segs) < 3 or segs[0] not in ("datasets", "models", "spaces"):
-            raise _Reply(404, message="Sorry, we can't find the page you are looking for.")
-        if segs[0] != "datasets":  # only dataset repos exist here
-            self._repo("\0", token)
-        repo_id = "/".join(segs[1:3])
-        repo = self._repo(repo_id, token)
+            raise _Reply(404, message=_NOT_FOUND)
+        kind, repo_id = segs[0][:-1], "/".join(segs[1:3])
         rest = segs[3:]
-        extra = {"repo_id": repo_id}
-        if not rest or rest[0] == "revision":
+        op = rest[0] if rest else ""
+        read = method in ("GET", "HEAD")
+        if read and op in ("", "revision"):
+            h.route = "api.info"
+        elif read and op == "refs" and len(rest) == 1:
+            h.route = "api.refs"
+        elif len(rest) >= 2 and ((read and op in ("tree", "commits")) or (method == "POST" and op in (
+                "paths-info", "preupload", "commit"))):
+            h.route = f"api.{op}"
+        repo = self._repo(kind, repo_id, token)  # no space repo exists here
+        extra = {"repo_id": repo_id, "repo_type": kind}
+        if h.route is None:
+            raise _Reply(404, message=_NOT_FOUND)
+        if h.route == "api.info":
             rev = self._revision(repo, "/".join(rest[1:]) if rest else "main")
             return _json(self._info(repo, rev, blobs=_flag(query, "blobs"))) + (extra,)
-        op = rest[0]
-        if op == "refs" and len(rest) == 1:
+        if h.route == "api.refs":
             refs: dict[str, list[dict[str, str]]] = {"branches": [], "converts": [], "tags": []}
             for r in repo.revisions.values():
-                kind = ("converts" if r.name.startswith("refs/convert/")
-                        else "tags" if r.name.startswith("refs/tags/") or re.match(r"v?\d", r.name)
-                        else "branches")
+                cat = ("converts" if r.name.startswith("refs/convert/")
+                       else "tags" if r.name.startswith("refs/tags/") or re.match(r"v?\d", r.name)
+                       else "branches")
                 short = r.name.rpartition("/")[2] if r.name.startswith("refs/") else r.name
                 ref = r.name if r.name.startswith("refs/") else \
-                    f"refs/{'tags' if kind == 'tags' else 'heads'}/{r.name}"
-                refs[kind].append({"name": short, "ref": ref, "targetCommit": r.sha})
+                    f"refs/{'tags' if cat == 'tags' else 'heads'}/{r.name}"
+                refs[cat].append({"name": short, "ref": ref, "targetCommit": r.sha})
             if _flag(query, "include_prs"):
                 refs["pullRequests"] = []
             return _json(refs) + (extra,)
-        if op in ("tree", "paths-info", "commits") and len(rest) >= 2:
+        if op in ("preupload", "commit"):
+            if "create_pr" in query:
+                raise _Reply(501, message="The stand-in hub serves no pull requests (create_pr)")
+            self._check_writer(repo, token)
+            name, tail = self._split_rev(repo, rest[1:])
+            if tail:
+                raise _Reply(404, message=_NOT_FOUND)
+            if op == "preupload":
+                return _json(self._preupload(repo, self._revision(repo, name), h.json_body())) + (extra,)
+            return _json(self._commit(repo, name, h.body())) + (extra,)
+        if op in ("tree", "paths-info", "commits"):
             name, tail = self._split_rev(repo, rest[1:])
             rev = self._revision(repo, name)
             if op == "commits":
-                return _json([{"id": rev.sha, "title": "Upload dataset", "message": "", "authors": [
-                    {"user": "standin-user"}], "date": LAST_MODIFIED}]) + (extra,)
+                out, r = [], rev
+                while r is not None:
+                    out.append({"id": r.sha, "title": r.title, "message": r.message,
+                                "authors": [{"user": USER}], "date": r.date})
+                    r = repo.history.get(r.parent) if r.parent else None
+                return _json(out) + (extra,)
             if op == "paths-info":
-                if method != "POST":
-                    raise _Reply(404, message="Not Found")
                 paths, expand = h.form_paths()
                 out = [self._entry(rev, p.strip("/"), expand) for p in paths
                        if p.strip("/") in rev.files or p.strip("/") in rev.dirs]
@@ -466,7 +743,7 @@ class StandinHub:
             status, hdrs, body = _json([self._entry(rev, p, expand) for p in page])
             hdrs.update(headers)
             return status, hdrs, body, extra
-        raise _Reply(404, message="Sorry, we can't find the page you are looking for.")
+        raise _Reply(404, message=_NOT_FOUND)
 
     def _info(self, repo: _Repo, rev: _Revision, blobs: bool) -> dict[str, Any]:
         siblings = []
@@ -478,21 +755,241 @@ class StandinHub:
                     s["lfs"] = {"size": f.size, "sha256": f.sha256, "pointerSize": f.pointer_size}
             siblings.append(s)
         owner, _, name = repo.repo_id.partition("/")
-        return {
-            "_id": fake_sha("id", repo.repo_id)[:24], "id": repo.repo_id, "author": owner,
-            "sha": rev.sha, "lastModified": LAST_MODIFIED, "createdAt": LAST_MODIFIED,
+        info = {
+            "_id": _repo_object_id(repo.kind, repo.repo_id), "id": repo.repo_id, "author": owner,
+            "sha": rev.sha, "lastModified": rev.date, "createdAt": repo.created_at,
             "private": repo.private, "gated": repo.gated, "disabled": False,
             "downloads": 0, "likes": 0, "tags": _tags(rev.card_data), "cardData": rev.card_data,
             "siblings": siblings, "usedStorage": sum(f.size for f in rev.files.values()),
-            "description": rev.card_data.get("pretty_name", name),
         }
+        if repo.kind == "dataset":
+            info["description"] = rev.card_data.get("pretty_name", name)
+        else:
+            info["modelId"] = repo.repo_id
+            for key in ("pipeline_tag", "library_name"):
+                if isinstance(rev.card_data.get(key), str):
+                    info[key] = rev.card_data[key]
+        return info
 
-    def handle_resolve(self, h: "_Handler", method: str, segs: list[str], token: str | None
-                       ) -> tuple[int, dict[str, str], Any, dict[str, Any]]:
-        """``/datasets/{repo}/resolve/{rev}/{path}``."""
-        repo_id = "/".join(segs[1:3])
-        repo = self._repo(repo_id, token)
-        name, tail = self._split_rev(repo, segs[4:])
+    # -- writes
+    def _create_repo(self, h: "_Handler", token: str | None) -> tuple[int, dict[str, str], bytes, dict[str, Any]]:
+        """``POST /api/repos/create``: an empty repo holding the Hub's "initial commit"."""
+        if not token:
+            raise _Reply(401, message=_UNAUTHENTICATED)
+        data = h.json_body()
+        kind = data.get("type") or "model"
+        name, org = data.get("name"), data.get("organization") or USER
+        if kind not in REPO_TYPES:
+            raise _Reply(400, message=f"The stand-in hub serves model and dataset repos only, not {kind!r}")
+        for part in (name, org):
+            if not isinstance(part, str) or not re.fullmatch(r"[\w.-]{1,96}", part) or "--" in part \
+                    or ".." in part or part.startswith(("-", ".")) or part.endswith(("-", ".")):
+                raise _Reply(400, message=f"Invalid repo name: {org}/{name}")
+        repo_id = f"{org}/{name}"
+        private = data.get("visibility") == "private" or data.get("private") is True
+        url = f"{self.url}/{_URL_PREFIX[kind]}{repo_id}"
+        attrs = hub_gitattributes(kind).encode()
+        files = {".gitattributes": _regular(".gitattributes", attrs, self._put_blob(attrs))}
+        when = _now()
+        sha = fake_sha("commit", kind, repo_id, "initial commit", when)
+        dirs, card = _layout(files)
+        first = _Revision("main", sha, files, dirs, card, title="initial commit", date=when,
+                          added=(".gitattributes",))
+        with self._lock:
+            if (kind, repo_id) in self._repos:
+                raise _Reply(409, message=f"You already created this {kind} repo", extra={"url": url})
+            self._repos[(kind, repo_id)] = _Repo(kind, repo_id, False, private, token, {"main": first},
+                                                 history={sha: first}, created_at=when)
+        return _json({"url": url, "name": repo_id, "id": _repo_object_id(kind, repo_id)}) + (
+            {"repo_id": repo_id, "repo_type": kind},)
+
+    def _preupload(self, repo: _Repo, rev: _Revision, data: Mapping[str, Any]) -> dict[str, Any]:
+        """Upload modes as the Hub decides them: LFS by ``rev``'s ``.gitattributes`` or by size."""
+        files = data.get("files")
+        if not isinstance(files, list) or not all(isinstance(f, dict) for f in files):
+            raise _Reply(400, message="Invalid preupload payload: 'files' must be a list")
+        attrs = rev.files.get(".gitattributes")
+        rules = _lfs_rules(attrs.source.read_text(encoding="utf-8", errors="replace")) if attrs else []
+        out = []
+        for f in files:
+            path, size = _valid_path(f.get("path")), f.get("size")
+            if not isinstance(size, int) or size < 0:
+                raise _Reply(400, message=f"Invalid size for {path}")
+            entry: dict[str, Any] = {"path": path, "shouldIgnore": False,
+                                     "uploadMode": "lfs" if size >= LFS_THRESHOLD or _in_lfs(rules, path) else "regular"}
+            old = rev.files.get(path)
+            if old is not None:
+                entry["oid"] = old.sha256 or old.blob_id
+            out.append(entry)
+        return {"files": out, "commitOid": rev.sha}
+
+    def _put_blob(self, data: bytes) -> Path:
+        path = self.store / "blobs" / _git_blob_id(data)
+        if not path.exists():
+            tmp = self.store / "tmp" / f"{path.name}.{threading.get_ident()}"
+            tmp.write_bytes(data)
+            os.replace(tmp, path)
+        return path
+
+    def _commit(self, repo: _Repo, branch: str, body: bytes) -> dict[str, Any]:
+        """``POST /api/{type}/{repo}/commit/{branch}``: a new commit on ``branch`` from the NDJSON body."""
+        try:
+            items = [json.loads(line) for line in body.splitlines() if line.strip()]
+        except ValueError as e:
+            raise _Reply(400, message=f"Invalid NDJSON commit payload: {e}")
+        if not items or not isinstance(items[0], dict) or items[0].get("key") != "header":
+            raise _Reply(400, message="The commit payload must start with a header")
+        header = items[0].get("value") or {}
+        summary = header.get("summary")
+        if not isinstance(summary, str) or not summary.strip():
+            raise _Reply(400, message="A commit needs a summary")
+        with self._lock:
+            head = repo.revisions.get(branch)
+            if head is None:
+                if repo.find_revision(branch) is not None:
+                    raise _Reply(400, message=f"Invalid rev id: {branch} (commits go to a branch)")
+                raise _Reply(404, error_code="RevisionNotFound", message=f"Invalid rev id: {branch}")
+            parent = header.get("parentCommit")
+            if parent is not None and parent != head.sha:
+                raise _Reply(412, message="A commit has happened since. Please refresh and try again.")
+            files = dict(head.files)
+            for item in items[1:]:
+                key, value = (item.get("key"), item.get("value") or {}) if isinstance(item, dict) else (None, {})
+                if key not in ("file", "lfsFile", "deletedFile", "deletedFolder") or not isinstance(value, dict):
+                    raise _Reply(400, message=f"Unknown commit operation {key!r}")
+                path = _valid_path(value.get("path", "").rstrip("/") if key == "deletedFolder" else value.get("path"))
+                if key == "file":
+                    try:
+                        content = (base64.b64decode(value.get("content", ""), validate=True)
+                                   if value.get("encoding", "base64") == "base64"
+                                   else str(value.get("content", "")).encode())
+                    except (binascii.Error, ValueError):
+                        raise _Reply(400, message=f"Invalid base64 content for {path}")
+                    if len(content) >= LFS_THRESHOLD:
+                        raise _Reply(400, message=(
+                            "Your push was rejected because it contains files larger than 10 MiB. Please use "
+                            f"https://git-lfs.github.com/ to store large files. Offending file: {path}"))
+                    files[path] = _regular(path, content, self._put_blob(content))
+                elif key == "lfsFile":
+                    oid, size = value.get("oid"), value.get("size")
+                    source = repo.lfs_objects.get(oid) if isinstance(oid, str) else None
+                    if value.get("algo", "sha256") != "sha256" or source is None or not source.exists():
+                        raise _Reply(400, message=(
+                            "Your push was rejected because an LFS pointer pointed to a file that does not "
+                            f"exist. Offending file: {path}"))
+                    real = source.stat().st_size
+                    if size is not None and size != real:
+                        raise _Reply(400, message=f"LFS object {oid} of {path} has size {real}, not {size}")
+                    files[path] = _lfs(path, oid, real, source)
+                elif key == "deletedFile":
+                    if path not in files:
+                        raise _Reply(404, error_code="EntryNotFound",
+                                     message=f"A file with this name doesn't exist: {path}")
+                    del files[path]
+                elif key == "deletedFolder":
+                    inside = [p for p in files if p.startswith(path + "/")]
+                    if not inside:
+                        raise _Reply(404, error_code="EntryNotFound",
+                                     message=f"A folder with this name doesn't exist: {path}")
+                    for p in inside:
+                        del files[p]
+            for p in files:  # a path may not be both a file and a folder
+                parent_dir = p.rpartition("/")[0]
+                while parent_dir:
+                    if parent_dir in files:
+                        raise _Reply(400, message=f"Cannot commit {p}: {parent_dir} is a file")
+                    parent_dir = parent_dir.rpartition("/")[0]
+            old = head.files
+            added = tuple(sorted(p for p in files if p not in old))
+            modified = tuple(sorted(p for p in files if p in old and files[p].blob_id != old[p].blob_id))
+            deleted = tuple(sorted(p for p in old if p not in files))
+            when = _now()
+            sha = fake_sha("commit", repo.kind, repo.repo_id, head.sha, summary, when, str(len(repo.history)),
+                           *(f"{p}:{f.blob_id}" for p, f in sorted(files.items())))
+            dirs, card = _layout(files)
+            new = _Revision(branch, sha, files, dirs, card, title=summary,
+                            message=str(header.get("description") or ""), date=when, parent=head.sha,
+                            added=added, modified=modified, deleted=deleted)
+            repo.history[sha] = new
+            repo.revisions[branch] = new
+        return {"success": True, "commitOid": sha, "commitUrl": f"{self.url}/{repo.url_path}/commit/{sha}",
+                "hookOutput": "", "pullRequestUrl": None}
+
+    def handle_lfs(self, h: "_Handler", kind: str, repo_id: str, op: str, token: str | None
+                   ) -> tuple[int, dict[str, str], bytes, dict[str, Any]]:
+        """``POST /{prefix}{repo}.git/info/lfs/objects/{batch|verify}`` (git-lfs batch API, basic transfer)."""
+        repo = self._repo(kind, repo_id, token)
+        self._check_writer(repo, token)
+        data = h.json_body()
+        extra = {"repo_id": repo_id, "repo_type": kind}
+        lfs_json = {"Content-Type": "application/vnd.git-lfs+json"}
+        if op == "verify":
+            oid, size = data.get("oid"), data.get("size")
+            source = repo.lfs_objects.get(oid) if isinstance(oid, str) else None
+            if source is None or not source.exists():
+                raise _Reply(404, lfs_json, json.dumps({"message": f"Object {oid} not found"}).encode())
+            if size != source.stat().st_size:
+                raise _Reply(422, lfs_json, json.dumps({"message": f"Object {oid} has another size"}).encode())
+            return 200, lfs_json, json.dumps({"message": "ok"}).encode(), extra
+        if data.get("operation") != "upload":
+            raise _Reply(422, lfs_json, json.dumps(
+                {"message": "The stand-in hub serves LFS uploads only (downloads go through resolve)"}).encode())
+        if "basic" not in (data.get("transfers") or ["basic"]):
+            raise _Reply(422, lfs_json, json.dumps({"message": "Only the basic transfer is served"}).encode())
+        objects = []
+        for o in data.get("objects") or []:
+            oid, size = o.get("oid"), o.get("size")
+            obj: dict[str, Any] = {"oid": oid, "size": size}
+            if not isinstance(oid, str) or not re.fullmatch(r"[0-9a-f]{64}", oid) \
+                    or not isinstance(size, int) or size < 0:
+                obj["error"] = {"code": 422, "message": "Invalid object: oid must be a sha256, size an integer"}
+            elif oid in repo.lfs_objects and repo.lfs_objects[oid].exists():
+                pass  # already there: no action
+            else:
+                with self._lock:
+                    self._grants[(kind, repo_id, oid)] = size
+                href = (f"{self.cdn_url}/lfs-upload/{kind}/{repo_id}/{oid}?"
+                        + urlencode({"size": size, "X-Amz-Expires": 3600}))
+                obj["authenticated"] = True
+                obj["actions"] = {
+                    "upload": {"href": href, "expires_in": 3600},
+                    "verify": {"href": f"{self.url}/{repo.url_path}.git/info/lfs/objects/verify", "expires_in": 3600},
+                }
+            objects.append(obj)
+        return 200, lfs_json, json.dumps({"transfer": "basic", "objects": objects, "hash_algo": "sha256"}).encode(), extra
+
+    def handle_upload(self, h: "_Handler", segs: list[str]) -> tuple[int, dict[str, str], bytes, dict[str, Any]]:
+        """``PUT /lfs-upload/{kind}/{repo}/{sha256}`` on the CDN: an upload the batch API granted."""
+        xml = {"Content-Type": "application/xml"}
+        if len(segs) != 5 or segs[1] not in REPO_TYPES:
+            raise _Reply(404, xml, b"<Error><Code>NoSuchKey</Code></Error>")
+        h.route = "cdn.upload"
+        kind, repo_id, oid = segs[1], "/".join(segs[2:4]), segs[4]
+        with self._lock:
+            size = self._grants.get((kind, repo_id, oid))
+            repo = self._repos.get((kind, repo_id))
+        if size is None or repo is None:
+            raise _Reply(403, xml, b"<Error><Code>AccessDenied</Code><Message>No such upload grant</Message></Error>")
+        data = h.body()
+        if len(data) != size or hashlib.sha256(data).hexdigest() != oid:
+            raise _Reply(400, xml, b"<Error><Code>BadDigest</Code><Message>The content does not match "
+                                   b"the granted sha256 and size</Message></Error>")
+        path = self.store / "lfs" / oid
+        if not path.exists():
+            tmp = self.store / "tmp" / f"{oid}.{threading.get_ident()}"
+            tmp.write_bytes(data)
+            os.replace(tmp, path)
+        with self._lock:
+            repo.lfs_objects[oid] = path
+            self._grants.pop((kind, repo_id, oid), None)
+        return 200, {"ETag": f'"{hashlib.md5(data).hexdigest()}"'}, b"", {"repo_id": repo_id, "repo_type": kind}
+
+    # -- reads
+    def handle_resolve(self, h: "_Handler", method: str, kind: str, repo_id: str, segs: list[str],
+                       token: str | None) -> tuple[int, dict[str, str], Any, dict[str, Any]]:
+        """``/{prefix}{repo}/resolve/{rev}/{path}`` (``segs``: the part after ``resolve``)."""
+        repo = self._repo(kind, repo_id, token)
+        name, tail = self._split_rev(repo, segs)
         path = "/".join(tail)
         self._check_gate(repo, token, path)
         rev = self._revision(repo, name)
@@ -500,29 +997,53 @@ class StandinHub:
         if f is None:
             raise _Reply(404, error_code="EntryNotFound", message="Entry not found")
         common = {"X-Repo-Commit": rev.sha, "Accept-Ranges": "bytes", "Vary": "Origin, Accept"}
+        extra: dict[str, Any] = {"repo_id": repo_id, "repo_type": kind}
         if f.sha256 is not None:
             loc = (f"{self.cdn_url}/repos/{repo_id}/{f.sha256}"
                    f"?{urlencode({'filename': path.rpartition('/')[2], 'Expires': '1893456000'})}")
             headers = {**common, "Location": loc, "ETag": f'"{f.blob_id}"',
                        "X-Linked-Etag": f'"{f.sha256}"', "X-Linked-Size": str(f.size),
                        "Content-Type": "text/plain; charset=utf-8"}
-            return 302, headers, b"Found. Redirecting to " + loc.encode(), {"repo_id": repo_id}
-        status, headers, body, rng = _ranged(h, f)
+            return 302, headers, b"Found. Redirecting to " + loc.encode(), extra
+        status, headers, body, _ = _ranged(h, f)
         headers.update(common, ETag=f'"{f.blob_id}"')
-        extra = {"repo_id": repo_id, "file": path if method == "GET" and status in (200, 206) else None}
+        extra["file"] = path if method == "GET" and status in (200, 206) else None
         return status, headers, body, extra
 
     def handle_cdn(self, h: "_Handler", method: str, segs: list[str]
                    ) -> tuple[int, dict[str, str], Any, dict[str, Any]]:
         """The CDN host: ``/repos/{repo}/{sha256}`` (a signed URL: no auth needed)."""
         repo_id = "/".join(segs[1:3])
-        f = self._lfs_lookup(repo_id, segs[3]) if len(segs) == 4 and segs[0] == "repos" else None
+        h.route = "cdn.get" if len(segs) == 4 and segs[0] == "repos" else None
+        f = self._lfs_lookup(repo_id, segs[3]) if h.route else None
         if f is None:
             raise _Reply(404, {"Content-Type": "application/xml"}, b"<Error><Code>NoSuchKey</Code></Error>")
         status, headers, body, _ = _ranged(h, f)
         headers["ETag"] = f'"{f.sha256}"'
         return status, headers, body, {"repo_id": repo_id,
                                        "file": f.path if method == "GET" and status in (200, 206) else None}
+
+
+def _validate_yaml(data: Mapping[str, Any]) -> tuple[int, dict[str, str], bytes, dict[str, Any]]:
+    """``POST /api/validate-yaml``: the card's YAML header must parse to a mapping."""
+    import yaml
+
+    content = data.get("content")
+    if not isinstance(content, str):
+        raise _Reply(400, message="Missing content")
+    m = re.match(r"^---\s*\n(.*?\n)---\s*(\n|$)", content, re.S)
+    if not m:
+        return _json({"warnings": [{"message": "empty or missing yaml metadata in repo card"}]}) + ({},)
+    try:
+        meta = yaml.safe_load(m.group(1))
+    except yaml.YAMLError as e:
+        err = {"errors": [{"message": f"Invalid YAML in the card metadata: {e}"}]}
+        return 400, {"Content-Type": "application/json; charset=utf-8"}, json.dumps(err).encode(), {}
+    if meta is not None and not isinstance(meta, dict):
+        err = {"errors": [{"message": "The card metadata must be a YAML mapping"}]}
+        return 400, {"Content-Type": "application/json; charset=utf-8"}, json.dumps(err).encode(), {}
+    return _json({"warnings": []} if meta else
+                 {"warnings": [{"message": "empty or missing yaml metadata in repo card"}]}) + ({},)
 
 
 def _tags(card: Mapping[str, Any]) -> list[str]:
@@ -582,6 +1103,8 @@ class _Server(ThreadingHTTPServer):
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     server: _Server
+    route: str | None = None
+    _cached_body: bytes | None = None
 
     def log_message(self, format: str, *args: Any) -> None:  # no access log (and no tokens)
         pass
@@ -595,18 +1118,43 @@ class _Handler(BaseHTTPRequestHandler):
     def do_POST(self) -> None:
         self._dispatch("POST")
 
+    def do_PUT(self) -> None:
+        self._dispatch("PUT")
+
     def do_CONNECT(self) -> None:
         self._dispatch("CONNECT")
 
-    def _body(self) -> bytes:
-        if not hasattr(self, "_cached_body"):
-            n = int(self.headers.get("Content-Length") or 0)
-            self._cached_body = self.rfile.read(n) if n else b""
+    def body(self) -> bytes:
+        """This request's body (``Content-Length`` or chunked), read once."""
+        if self._cached_body is None:
+            if "chunked" in (self.headers.get("Transfer-Encoding") or "").lower():
+                parts = []
+                while True:
+                    size = int(self.rfile.readline().split(b";")[0].strip() or b"0", 16)
+                    if size == 0:
+                        while self.rfile.readline() not in (b"\r\n", b"\n", b""):  # trailers
+                            pass
+                        break
+                    parts.append(self.rfile.read(size))
+                    self.rfile.readline()
+                self._cached_body = b"".join(parts)
+            else:
+                n = int(self.headers.get("Content-Length") or 0)
+                self._cached_body = self.rfile.read(n) if n else b""
         return self._cached_body
+
+    def json_body(self) -> dict[str, Any]:
+        try:
+            data = json.loads(self.body() or b"{}")
+        except ValueError:
+            raise _Reply(400, message="Invalid JSON body")
+        if not isinstance(data, dict):
+            raise _Reply(400, message="The JSON body must be an object")
+        return data
 
     def form_paths(self) -> tuple[list[str], bool]:
         """``paths``/``expand`` of a paths-info body (form-encoded, as huggingface_hub sends, or JSON)."""
-        raw = self._body()
+        raw = self.body()
         if "json" in (self.headers.get("Content-Type") or ""):
             data = json.loads(raw or b"{}")
             paths = data.get("paths", [])
@@ -630,29 +1178,46 @@ class _Handler(BaseHTTPRequestHandler):
         role = self.server.role
         raw_path, _, query_s = self.path.partition("?")
         extra: dict[str, Any] = {}
+        self.route, self._cached_body = None, None  # one handler serves every request of a connection
         if method == "CONNECT" or not raw_path.startswith("/"):
             self._proxy(method)
             return
-        self._body()  # keep-alive: always consume a request body
+        self.body()  # keep-alive: always consume a request body
         segs = [unquote(s) for s in raw_path.split("/")[1:] if s != ""]
         query = parse_qs(query_s, keep_blank_values=True)
         token = self._token()
+        lfs = _lfs_route(segs)
         try:
             if role == "cdn":
-                if method not in ("GET", "HEAD"):
+                if method == "PUT" and segs[:1] == ["lfs-upload"]:
+                    status, headers, body, extra = hub.handle_upload(self, segs)
+                elif method in ("GET", "HEAD"):
+                    status, headers, body, extra = hub.handle_cdn(self, method, segs)
+                else:
                     raise _Reply(405)
-                status, headers, body, extra = hub.handle_cdn(self, method, segs)
             elif segs[:1] == ["api"]:
                 status, headers, body, extra = hub.handle_api(self, method, segs[1:], query, token)
+            elif lfs is not None and method == "POST":
+                self.route = f"lfs.{lfs[2]}"
+                status, headers, body, extra = hub.handle_lfs(self, *lfs, token)
             elif len(segs) >= 6 and segs[0] == "datasets" and segs[3] == "resolve":
                 if method not in ("GET", "HEAD"):
                     raise _Reply(405)
-                status, headers, body, extra = hub.handle_resolve(self, method, segs, token)
-            elif len(segs) >= 4 and segs[2] == "resolve":  # model repo URL: none exist here
-                hub._repo("\0", token)
+                self.route = "resolve"
+                status, headers, body, extra = hub.handle_resolve(
+                    self, method, "dataset", "/".join(segs[1:3]), segs[4:], token)
+            elif len(segs) >= 5 and segs[2] == "resolve" and segs[0] not in ("datasets", "spaces", "api"):
+                if method not in ("GET", "HEAD"):
+                    raise _Reply(405)
+                self.route = "resolve"
+                status, headers, body, extra = hub.handle_resolve(
+                    self, method, "model", "/".join(segs[:2]), segs[3:], token)
+            elif len(segs) >= 4 and segs[2] == "resolve" and segs[0] == "spaces":  # no space exists here
+                self.route = "resolve"
+                hub._repo("space", "\0", token)
                 raise AssertionError("unreachable")
             else:
-                raise _Reply(404, message="Sorry, we can't find the page you are looking for.")
+                raise _Reply(404, message=_NOT_FOUND)
         except _Reply as r:
             status, headers, body = r.status, r.headers, r.body
         except Exception as e:  # a bug of the stand-in: answer 500 with the reason
@@ -662,7 +1227,8 @@ class _Handler(BaseHTTPRequestHandler):
         hub._record(Request(
             method=method, path=unquote(raw_path), query=query_s, had_auth="Authorization" in self.headers,
             status=status, server=role, range=self.headers.get("Range"),
-            repo_id=extra.get("repo_id"), file=extra.get("file"), raw_path=raw_path))
+            repo_id=extra.get("repo_id"), file=extra.get("file"), raw_path=raw_path,
+            repo_type=extra.get("repo_type"), route=self.route))
         self._send(method, status, headers, body)
 
     def _proxy(self, method: str) -> None:
@@ -677,8 +1243,8 @@ class _Handler(BaseHTTPRequestHandler):
         else:
             status, headers, body = 403, {"Content-Type": "text/plain", "X-Standin": "egress-blocked"}, \
                 b"stand-in hub: no egress from tests"
-        if method == "POST":
-            self._body()
+        if method in ("POST", "PUT"):
+            self.body()
         url = self.path.partition("?")[0] if method != "CONNECT" else self.path
         hub._record(Request(method=method, path=url, query="", had_auth="Authorization" in self.headers,
                             status=status, server="proxy", raw_path=url))
@@ -708,6 +1274,20 @@ class _Handler(BaseHTTPRequestHandler):
                 self.wfile.write(body)
         except (BrokenPipeError, ConnectionResetError):
             self.close_connection = True
+
+
+def _lfs_route(segs: list[str]) -> tuple[str, str, str] | None:
+    """``(kind, repo_id, "batch"|"verify")`` of ``/{prefix}{repo}.git/info/lfs/objects/{op}``."""
+    if len(segs) < 6 or segs[-4:-1] != ["info", "lfs", "objects"] or segs[-1] not in ("batch", "verify") \
+            or not segs[-5].endswith(".git"):
+        return None
+    head = segs[:-4]
+    head[-1] = head[-1][:-len(".git")]
+    if len(head) == 3 and head[0] == "datasets":
+        return "dataset", "/".join(head[1:]), segs[-1]
+    if len(head) == 2 and head[0] not in ("datasets", "spaces", "api"):
+        return "model", "/".join(head), segs[-1]
+    return None
 
 
 # ----------------------------------------------------------------------------- repo builders

@@ -1,10 +1,14 @@
 """The stand-in hub (``tests/hubstandin.py``) is faithful: the real clients work against it.
 
 Every check runs ``huggingface_hub`` / ``datasets`` in a subprocess whose environment is
-``hub.env()`` (``HF_ENDPOINT`` read at import), with small ``python -c`` drivers printing JSON.
+``hub.env()`` (``HF_ENDPOINT`` read at import), with small ``python -c`` drivers printing JSON:
+reads of dataset and model repos, and pushes (``create_repo`` + ``upload_file`` + ``upload_folder``,
+as ``python -m s23dr.submit push`` makes them) read back with ``snapshot_download``. A few payloads
+no client sends (an LFS pointer to nothing, an ungranted upload) go raw through ``http.client``.
 """
 from __future__ import annotations
 
+import base64
 import hashlib
 import io
 import json
@@ -12,6 +16,7 @@ import subprocess
 import sys
 import tarfile
 import textwrap
+from urllib.parse import urlsplit
 
 import pytest
 
@@ -53,9 +58,11 @@ def hub(tmp_path_factory, repos):
         yield h
 
 
-def drive(hub: StandinHub, code: str, token: str | None = None, **env_kw) -> tuple[object, str]:
-    """Run ``code`` in a fresh interpreter with ``hub.env(token)``; returns (its last JSON line, stderr)."""
-    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=hub.env(token, **env_kw),
+def drive(hub: StandinHub, code: str, token: str | None = None, args: tuple[str, ...] = (), **env_kw
+          ) -> tuple[object, str]:
+    """Run ``code`` (with ``args``) in a fresh interpreter with ``hub.env(token)``; returns (its last JSON
+    line, stderr)."""
+    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(code), *args], env=hub.env(token, **env_kw),
                           cwd=hub.root, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-4000:]
     return json.loads(proc.stdout.strip().splitlines()[-1]), proc.stderr
@@ -69,7 +76,8 @@ def test_env_is_the_hubs_own_and_nothing_else(hub):
     assert hub.url.startswith("http://127.0.0.1:")
     assert {k for k in env if k.startswith(("HF_", "HUGGINGFACE_"))} == {
         "HF_ENDPOINT", "HF_HOME", "HF_HUB_CACHE", "HF_DATASETS_CACHE", "HF_HUB_DISABLE_TELEMETRY",
-        "HF_HUB_OFFLINE", "HF_UPDATE_DOWNLOAD_COUNTS"}
+        "HF_HUB_OFFLINE", "HF_UPDATE_DOWNLOAD_COUNTS", "HF_HUB_DISABLE_XET"}
+    assert env["HF_HUB_DISABLE_XET"] == "1" and "HF_HUB_DISABLE_XET" not in hub.env(base=base, xet=True)
     assert env["HF_HUB_OFFLINE"] == "0" and env["https_proxy"] == hub.url
     assert str(hub.root) in env["HF_HUB_CACHE"] and str(hub.root) in env["HF_DATASETS_CACHE"]
     assert hub.env(TOKEN, base=base)["HF_TOKEN"] == TOKEN
@@ -255,3 +263,308 @@ def test_script_repo_layout_2026(synth_row, tmp_path):
     script = (tmp_path / "hoho22k_2026_trainval.py").read_text()
     compile(script, "hoho22k_2026_trainval.py", "exec")  # a plausible script (never run)
     assert "GeneratorBasedBuilder" in script and '"colmap": datasets.Value("binary")' in script
+
+
+# ----------------------------------------------------------------------------- pushing (model repos)
+
+PUSHED, OTHER = "standin-user/s23dr-entry", "hf_someone_else"
+ATTRS = "*.whl filter=lfs diff=lfs merge=lfs -text\n*.safetensors filter=lfs diff=lfs merge=lfs -text\n"
+PUSH_DRIVER = """
+    import json, sys
+    from huggingface_hub import HfApi
+    repo, folder, private = sys.argv[1], sys.argv[2], sys.argv[3] == "private"
+    api = HfApi()
+    def attempt(f):
+        try:
+            return ["ok", f()]
+        except Exception as e:
+            return [type(e).__name__, getattr(getattr(e, "response", None), "status_code", None), str(e)]
+    out = {"create": attempt(lambda: str(api.create_repo(repo, repo_type="model", private=private, exist_ok=True)))}
+    out["attrs"] = attempt(lambda: api.upload_file(path_or_fileobj=folder + "/.gitattributes",
+                                                   path_in_repo=".gitattributes", repo_id=repo, repo_type="model").oid)
+    out["folder"] = attempt(lambda: api.upload_folder(folder_path=folder, repo_id=repo, repo_type="model",
+                                                      commit_message="Submission").oid)
+    out["again"] = attempt(lambda: str(api.create_repo(repo, repo_type="model", private=private, exist_ok=True)))
+    print(json.dumps(out))
+"""
+
+
+def push(hub: StandinHub, repo: str, folder, token: str | None = TOKEN, private: bool = True,
+         **env_kw) -> tuple[dict, subprocess.CompletedProcess]:
+    """``create_repo`` + ``upload_file(.gitattributes)`` + ``upload_folder``, as ``s23dr.submit push`` does."""
+    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(PUSH_DRIVER), repo, str(folder),
+                           "private" if private else "public"], env=hub.env(token, **env_kw), cwd=hub.root,
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1]), proc
+
+
+def entry_folder(base) -> dict[str, bytes]:
+    """A submission-like folder: text files, a small wheel and safetensors, a file over 10 MiB."""
+    import random
+    import zipfile
+
+    import numpy as np
+    from safetensors.numpy import save
+
+    wheel = io.BytesIO()
+    with zipfile.ZipFile(wheel, "w") as zf:
+        zf.writestr("s23dr_entry/__init__.py", "VERSION = '0.1'\n")
+        zf.writestr("s23dr_entry-0.1.dist-info/METADATA", "Metadata-Version: 2.1\nName: s23dr-entry\nVersion: 0.1\n")
+    files = {
+        ".gitattributes": ATTRS.encode(),
+        "README.md": b"---\nlicense: apache-2.0\ntags:\n- s23dr\n---\n# An S23DR entry\n",
+        "script.py": b"print('hello')\n",
+        "config/model.json": b'{"layers": 2}\n',
+        "packages/s23dr_entry-0.1-py3-none-any.whl": wheel.getvalue(),
+        "weights/model.safetensors": save({"w": np.arange(12, dtype=np.float32)}),
+        "weights/shards.dat": random.Random(0).randbytes(10 * 1024 * 1024 + 17),  # no pattern: LFS by size
+    }
+    for rel, data in files.items():
+        (base / rel).parent.mkdir(parents=True, exist_ok=True)
+        (base / rel).write_bytes(data)
+    return files
+
+
+def tree_of(folder) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and ".cache" not in p.relative_to(folder).parts}
+
+
+@pytest.fixture(scope="module")
+def pushed(hub, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("entry")
+    files = entry_folder(folder)
+    hub.clear()
+    out, proc = push(hub, PUSHED, folder)
+    return {"out": out, "proc": proc, "files": files, "folder": folder, "records": hub.records}
+
+
+def test_push_creates_a_private_model_repo_lfs_by_gitattributes_and_size(hub, pushed):
+    out, records = pushed["out"], pushed["records"]
+    assert out["create"] == ["ok", f"{hub.url}/{PUSHED}"] and out["again"] == out["create"]  # 409 -> exist_ok
+    assert out["attrs"][0] == out["folder"][0] == "ok", out
+    assert hub.lfs_paths(PUSHED) == ["packages/s23dr_entry-0.1-py3-none-any.whl", "weights/model.safetensors",
+                                     "weights/shards.dat"]
+    assert hub.regular_paths(PUSHED) == [".gitattributes", "README.md", "config/model.json", "script.py"]
+    commits = hub.commits(PUSHED)
+    assert [c["summary"] for c in commits] == ["Submission", "Upload .gitattributes with huggingface_hub",
+                                               "initial commit"]
+    assert commits[0]["oid"] == out["folder"][1] and commits[1]["oid"] == out["attrs"][1]
+    assert [c["parent"] for c in commits] == [commits[1]["oid"], commits[2]["oid"], None]
+    assert commits[1]["modified"] == [".gitattributes"]  # the Hub's initial one, replaced
+    assert commits[0]["added"] == sorted(set(pushed["files"]) - {".gitattributes"})  # unchanged: not re-sent
+    routes = [r.route for r in records]
+    assert {"api.create", "api.validate-yaml", "api.preupload", "lfs.batch", "lfs.verify", "cdn.upload",
+            "api.commit"} <= set(routes) and None not in routes  # every request was served
+    puts = [r for r in records if r.route == "cdn.upload"]
+    assert len(puts) == 3 and all(r.server == "cdn" and not r.had_auth and r.status == 200 for r in puts)
+    assert sorted(r.path.rpartition("/")[2] for r in puts) == sorted(
+        hashlib.sha256(pushed["files"][p]).hexdigest() for p in hub.lfs_paths(PUSHED))
+    assert [r.status for r in records if r.route == "api.create"] == [200, 409]
+    text = pushed["proc"].stdout + pushed["proc"].stderr
+    assert TOKEN not in text and all(TOKEN not in r.path + r.query for r in records)
+    assert not any(TOKEN.encode() in p.read_bytes() for p in hub.root.rglob("*") if p.is_file()
+                   and "hf_home" not in p.parts)
+
+
+def test_snapshot_download_of_the_pushed_repo_is_byte_identical(hub, pushed, tmp_path):
+    hub.clear()
+    out, _ = drive(hub, f"""
+        import json
+        from huggingface_hub import HfApi, snapshot_download
+        path = snapshot_download({PUSHED!r}, repo_type="model", local_dir={str(tmp_path / "dl")!r})
+        info = HfApi().model_info({PUSHED!r}, files_metadata=True)
+        print(json.dumps({{"path": path, "sha": info.sha, "private": info.private,
+                          "lfs": sorted(s.rfilename for s in info.siblings if s.lfs)}}))
+    """, token=TOKEN)
+    assert tree_of(tmp_path / "dl") == pushed["files"]
+    assert out["sha"] == hub.commits(PUSHED)[0]["oid"] and out["private"] is True
+    assert out["lfs"] == hub.lfs_paths(PUSHED)
+    assert sorted(hub.fetched(PUSHED)) == sorted(pushed["files"])
+    cdn = {r.file for r in hub.records if r.server == "cdn" and r.file}
+    assert cdn == set(hub.lfs_paths(PUSHED))  # LFS content came from the CDN, the rest from resolve
+    assert not any(r.path.startswith("/models/") for r in hub.records)  # model URLs have no prefix
+    assert hub.unserved == []
+
+
+def test_pushed_private_repo_reads_and_writes_as_the_hub_does(hub, pushed):
+    code = f"""
+        import json, sys
+        from huggingface_hub import HfApi, hf_hub_download
+        def attempt(f):
+            try:
+                f()
+                return "ok"
+            except Exception as e:
+                return [type(e).__name__, getattr(getattr(e, "response", None), "status_code", None), str(e)]
+        api = HfApi()
+        out = {{"info": attempt(lambda: api.model_info({PUSHED!r})),
+               "file": attempt(lambda: hf_hub_download({PUSHED!r}, "weights/model.safetensors"))}}
+        if "write" in sys.argv:
+            out["upload"] = attempt(lambda: api.upload_file(path_or_fileobj=b"x", path_in_repo="x.txt",
+                                                            repo_id={PUSHED!r}))
+        print(json.dumps(out))
+    """
+    before = hub.commits(PUSHED)
+    anon, _ = drive(hub, code, args=("write",))
+    assert anon["info"][:2] == anon["file"][:2] == anon["upload"][:2] == ["RepositoryNotFoundError", 401]
+    other, _ = drive(hub, code, token=OTHER, args=("write",))
+    assert other["info"][:2] == other["file"][:2] == other["upload"][:2] == ["RepositoryNotFoundError", 404]
+    assert hub.commits(PUSHED) == before  # nothing written
+    mine, _ = drive(hub, code, token=TOKEN)  # the owner reads it (and wrote it: see the push)
+    assert mine == {"info": "ok", "file": "ok"}
+
+
+def test_second_push_adds_a_commit_on_the_first_and_keeps_its_files(hub, tmp_path):
+    repo = "standin-user/two-pushes"
+    folder = tmp_path / "entry"
+    (folder / "weights").mkdir(parents=True)
+    (folder / ".gitattributes").write_text(ATTRS)
+    (folder / "README.md").write_text("---\nlicense: mit\n---\n")
+    (folder / "old.txt").write_text("first push only\n")
+    (folder / "weights" / "a.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}      ")
+    first, _ = push(hub, repo, folder, private=False)
+    assert first["folder"][0] == "ok", first
+    (folder / "old.txt").unlink()
+    (folder / "weights" / "b.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}      b")
+    hub.clear()
+    out, _ = drive(hub, f"""
+        import json
+        from huggingface_hub import HfApi
+        api = HfApi()
+        info = api.upload_folder(folder_path={str(folder)!r}, repo_id={repo!r}, commit_message="Second",
+                                 delete_patterns=["*.txt"])
+        print(json.dumps({{"oid": info.oid, "log": [c.commit_id for c in api.list_repo_commits({repo!r})],
+                          "files": api.list_repo_files({repo!r}),
+                          "files_at_first": api.list_repo_files({repo!r}, revision={first["folder"][1]!r})}}))
+    """, token=TOKEN)
+    commits = hub.commits(repo)
+    second, one = commits[0], commits[1]
+    assert second["oid"] == out["oid"] and second["parent"] == one["oid"] == first["folder"][1]
+    assert second["added"] == ["weights/b.safetensors"] and second["deleted"] == ["old.txt"]
+    assert second["modified"] == []
+    assert out["log"] == [c["oid"] for c in commits]  # the client's commit log is the stand-in's
+    assert out["files"] == [".gitattributes", "README.md", "weights/a.safetensors", "weights/b.safetensors"]
+    assert "old.txt" in out["files_at_first"] and "weights/b.safetensors" not in out["files_at_first"]
+    assert hub.lfs_paths(repo) == ["weights/a.safetensors", "weights/b.safetensors"]
+    assert hub.lfs_paths(repo, one["oid"]) == ["weights/a.safetensors"]
+    # the object already held is not uploaded again: one PUT, for b
+    assert [r.path.rpartition("/")[2] for r in hub.records if r.route == "cdn.upload"] == [
+        hashlib.sha256((folder / "weights" / "b.safetensors").read_bytes()).hexdigest()]
+
+
+def test_push_without_a_token_fails_401_with_the_clients_error(hub, tmp_path):
+    (tmp_path / "e").mkdir()
+    (tmp_path / "e" / ".gitattributes").write_text(ATTRS)
+    hub.clear()
+    out, _ = push(hub, "standin-user/anonymous", tmp_path / "e", token=None)
+    assert out["create"][:2] == ["HfHubHTTPError", 401] and "Invalid username or password" in out["create"][2]
+    assert out["folder"][:2] == ["RepositoryNotFoundError", 401]
+    with pytest.raises(KeyError):
+        hub.commits("standin-user/anonymous")  # nothing was created
+    assert not any(r.had_auth for r in hub.records)
+    # a repo is its owner's: another token may not commit to a public one either
+    hub.add_model("standin-user/public-entry", tmp_path / "e", token=TOKEN)
+    other, _ = push(hub, "standin-user/public-entry", tmp_path / "e", token=OTHER, private=False)
+    assert other["create"][0] == "ok"  # exist_ok: 409
+    assert other["attrs"][:2] == ["HfHubHTTPError", 403] and "rights" in other["attrs"][2]
+
+
+def test_xet_uploads_are_not_served(hub, tmp_path):
+    """hf_xet installed: huggingface_hub uploads "lfs" files through Xet whatever the server says,
+    so only HF_HUB_DISABLE_XET (set by env()) takes it to the LFS batch API; without it, the push
+    stops at the unserved xet-write-token route, and says so."""
+    folder = tmp_path / "e"
+    (folder / "w").mkdir(parents=True)
+    (folder / ".gitattributes").write_text(ATTRS)
+    (folder / "w" / "m.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}      ")
+    hub.clear()
+    out, _ = push(hub, "standin-user/xet", folder, xet=True)
+    assert out["attrs"][0] == "ok"  # a regular file needs no Xet
+    assert out["folder"][0] == "ConnectionError" and "xet-write-token" in out["folder"][2]
+    assert hub.unserved == [("GET", "/api/models/standin-user/xet/xet-write-token/main")]
+    assert hub.lfs_paths("standin-user/xet") == []
+
+
+def test_add_model_serves_a_prepared_folder(hub, tmp_path):
+    folder = tmp_path / "m"
+    entry_folder(folder)  # served as scanned: LFS by the stand-in's suffix list or by size
+    sha = hub.add_model("owner/prepared", folder)["main"]
+    hub.clear()
+    out, _ = drive(hub, """
+        import hashlib, json
+        from huggingface_hub import HfApi, hf_hub_download
+        api = HfApi()
+        p = hf_hub_download("owner/prepared", "weights/model.safetensors")
+        print(json.dumps({"sha": api.model_info("owner/prepared").sha,
+                          "files": api.list_repo_files("owner/prepared"),
+                          "st": hashlib.sha256(open(p, "rb").read()).hexdigest(),
+                          "script": open(hf_hub_download("owner/prepared", "script.py")).read(),
+                          "dataset": api.repo_exists("owner/prepared", repo_type="dataset")}))
+    """)
+    assert out["sha"] == sha and out["files"] == sorted(tree_of(folder))
+    assert out["st"] == hashlib.sha256((folder / "weights/model.safetensors").read_bytes()).hexdigest()
+    assert out["script"] == "print('hello')\n" and out["dataset"] is False
+    assert ("GET", "/owner/prepared/resolve/main/script.py", False) in hub.requests
+    assert hub.unserved == []
+
+
+def _post(hub: StandinHub, path: str, body: bytes, token: str | None = TOKEN, method: str = "POST",
+          base: str | None = None) -> tuple[int, bytes]:
+    """A raw request (http.client: no proxy), for payloads no client would send."""
+    import http.client
+
+    url = urlsplit(base or hub.url)
+    conn = http.client.HTTPConnection(url.hostname, url.port, timeout=30)
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    conn.request(method, path, body=body, headers={**headers, "Content-Type": "application/x-ndjson"})
+    resp = conn.getresponse()
+    out = resp.status, resp.read()
+    conn.close()
+    return out
+
+
+def test_commit_rules_the_hub_enforces(hub, tmp_path):
+    repo = "standin-user/rules"
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "a.txt").write_text("a\n")
+    first = hub.add_model(repo, tmp_path / "r", token=TOKEN)["main"]
+    out, _ = drive(hub, f"""
+        import json
+        from huggingface_hub import HfApi
+        api = HfApi()
+        def attempt(f):
+            try:
+                return ["ok", f()]
+            except Exception as e:
+                return [type(e).__name__, getattr(getattr(e, "response", None), "status_code", None), str(e)]
+        print(json.dumps({{
+            "missing": attempt(lambda: api.delete_file("nope.txt", {repo!r}).oid),
+            "b": attempt(lambda: api.upload_file(path_or_fileobj=b"b", path_in_repo="b.txt", repo_id={repo!r}).oid),
+            "stale": attempt(lambda: api.upload_file(path_or_fileobj=b"c", path_in_repo="c.txt", repo_id={repo!r},
+                                                     parent_commit={first!r}).oid),
+            "pr": attempt(lambda: api.upload_file(path_or_fileobj=b"d", path_in_repo="d.txt", repo_id={repo!r},
+                                                  create_pr=True).oid),
+        }}))
+    """, token=TOKEN)
+    assert out["missing"][:2] == ["RemoteEntryNotFoundError", 404]
+    assert out["b"][0] == "ok" and hub.commits(repo)[0]["oid"] == out["b"][1]
+    assert out["stale"][:2] == ["HfHubHTTPError", 412]
+    assert out["pr"][:2] == ["HfHubHTTPError", 501]  # pull requests: not served
+    assert hub.regular_paths(repo) == ["a.txt", "b.txt"]
+
+    header = json.dumps({"key": "header", "value": {"summary": "raw"}}).encode() + b"\n"
+    ghost = json.dumps({"key": "lfsFile", "value": {"path": "w.bin", "algo": "sha256", "oid": "0" * 64,
+                                                    "size": 3}}).encode()
+    status, body = _post(hub, f"/api/models/{repo}/commit/main", header + ghost)
+    assert status == 400 and b"LFS pointer pointed to a file that does not exist" in body
+    big = json.dumps({"key": "file", "value": {"path": "big.txt", "encoding": "base64", "content":
+                                               base64.b64encode(b"x" * (10 * 1024 * 1024)).decode()}}).encode()
+    status, body = _post(hub, f"/api/models/{repo}/commit/main", header + big)
+    assert status == 400 and b"larger than 10 MiB" in body
+    assert _post(hub, f"/api/models/{repo}/commit/main", header, token=None)[0] == 401
+    assert _post(hub, f"/api/models/{repo}/commit/main", header, token=OTHER)[0] == 403
+    status, _ = _post(hub, f"/lfs-upload/model/{repo}/{'0' * 64}", b"abc", method="PUT", base=hub.cdn_url)
+    assert status == 403  # no upload without a grant from the batch API
+    assert hub.regular_paths(repo) == ["a.txt", "b.txt"] and len(hub.commits(repo)) == 2

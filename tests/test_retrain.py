@@ -38,27 +38,36 @@ def source(tmp_path_factory) -> Path:
     return root
 
 
-def smoke_args(source: Path, out: Path) -> list[str]:
+def smoke_args(source: Path, out: Path, recipe: str = "shipped") -> list[str]:
+    """The README's smoke run: the shipped recipe shrunk to one epoch on 6 scenes."""
     return ["--data", str(source), "--split", "train", "--tune-split", "validation", "--out", str(out),
-            "--recipe", "smoke", "--config", "cpu", "--epochs", "1", "--batch-size", "16", "--workers", "1",
+            "--recipe", recipe, "--config", "cpu", "--epochs", "1", "--batch-size", "16", "--workers", "1",
             "--threads", "1"]
-
-
-@pytest.fixture(autouse=True, scope="module")
-def smoke_recipe():
-    """The shipped recipe, except that the edge patches keep every candidate: a VertexNet trained one
-    epoch on 6 scenes keeps none at the shipped 0.5, and the EdgeNet step would have no data."""
-    register_smoke()
-    yield
-    del retrain.RECIPES["smoke"]
 
 
 @pytest.fixture(scope="module")
 def smoke_run(source, tmp_path_factory) -> tuple[Path, float]:
+    """A VertexNet of one epoch on 6 scenes keeps no vertex at the shipped 0.5: the edge step pairs
+    every candidate instead (logged), and the recipe completes."""
     out = tmp_path_factory.mktemp("run") / "smoke"
     t0 = time.monotonic()
-    assert retrain.main(smoke_args(source, out)) == 0
+    handler = _Grab()
+    logging.getLogger("s23dr.pointnet.retrain").addHandler(handler)
+    try:
+        assert retrain.main(smoke_args(source, out)) == 0
+    finally:
+        logging.getLogger("s23dr.pointnet.retrain").removeHandler(handler)
+    assert any("the VertexNet keeps no vertex at 0.50" in m and "every candidate instead" in m for m in handler.lines)
     return out, time.monotonic() - t0
+
+
+class _Grab(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.lines: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.lines.append(record.getMessage())
 
 
 def test_retrain_makes_an_entry_folder(smoke_run):
@@ -77,7 +86,8 @@ def test_retrain_makes_an_entry_folder(smoke_run):
         ("train", "train", TRAIN_SCENES), ("tune", "validation", TUNE_SCENES)]
     assert list(rec["steps"]) == list(retrain.STEP_NAMES) and all(s["seconds"] >= 0 for s in rec["steps"].values())
     shipped_edge = dataclasses.asdict(retrain.RECIPES["shipped"].edge_patches)
-    assert rec["settings"]["recipe"]["edge_patches"] == {**shipped_edge, "vertex_threshold": 0.0}
+    assert rec["settings"]["recipe"]["edge_patches"] == shipped_edge
+    assert rec["steps"]["edge_patches"]["headline"]["vertex_threshold_used"] == 0.0  # the fallback, recorded
     assert rec["settings"]["recipe"]["vertex_train"]["epochs"] == 1 and rec["preset"]["vertex"]["n_points"] == 128
     assert rec["code_version"]["commit"] is None or len(rec["code_version"]["commit"]) == 40
     assert rec["steps"]["vertex_patches"]["headline"]["n_patches"] > 0
@@ -143,7 +153,7 @@ def test_interrupted_training_resumes_from_its_checkpoint(smoke_run, source, tmp
     out = smoke_run[0]
     (out / "steps" / "vertex_train.json").unlink()
     last = (out / "vertex" / "checkpoints" / "last.safetensors").stat().st_mtime_ns
-    settings = retrain.settings_from(retrain.RECIPES["smoke"], retrain.Sources(
+    settings = retrain.settings_from(retrain.RECIPES["shipped"], retrain.Sources(
         str(source), "train", None, "validation"), "cpu", epochs=1, batch_size=16)
     run = retrain.Run(settings, out, progress=False)
     assert retrain.step_vertex_train(run)["epochs"] == 1
@@ -178,14 +188,13 @@ def test_tuning_on_the_training_rows_is_refused():
 
 
 def test_torchrun_two_gloo_processes_run_the_whole_recipe(smoke_run, source, tmp_path):
-    """Each rank makes its share of the patches, both train under DDP, rank 0 packages and tunes."""
+    """Each rank makes its share of the patches, both train under DDP, rank 0 packages and tunes (the
+    shipped ``smoke`` recipe: its vertex patches are the shipped recipe's)."""
     from safetensors.torch import load_file
 
     out = tmp_path / "ddp"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-c", "import sys, tests.test_retrain as t; t.register_smoke(); "
-           "sys.exit(t.retrain.main())",
-           *smoke_args(source, out), "--device", "cpu"]
+    cmd = [sys.executable, "-m", "s23dr.pointnet.retrain", *smoke_args(source, out, recipe="smoke"), "--device", "cpu"]
     launch = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "--no-python",
               *cmd]
     res = subprocess.run(launch, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
@@ -200,13 +209,6 @@ def test_torchrun_two_gloo_processes_run_the_whole_recipe(smoke_run, source, tmp
     assert rec["environment"]["world_size"] == 2 and set(rec["steps"]) == set(retrain.STEP_NAMES)
     assert json.loads((out / "weights" / "vertex_net.json").read_text())["meta"]["world_size"] == 2
     assert (out / "weights" / "pointnet_tuned.json").exists()
-
-
-def register_smoke() -> None:
-    """``RECIPES["smoke"]`` in a fresh process (the torchrun ranks)."""
-    shipped = retrain.RECIPES["shipped"]
-    retrain.RECIPES["smoke"] = dataclasses.replace(
-        shipped, name="smoke", edge_patches=dataclasses.replace(shipped.edge_patches, vertex_threshold=0.0))
 
 
 def test_evaluate_reads_the_weights_folder(smoke_run, source, tmp_path):

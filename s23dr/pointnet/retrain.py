@@ -120,7 +120,20 @@ class Recipe:
     entry_method: str = "pointnet-tuned"
 
 
-RECIPES: dict[str, Recipe] = {"shipped": Recipe()}
+RECIPES: dict[str, Recipe] = {
+    "shipped": Recipe(),
+    #: the whole recipe on a few scenes in minutes (README): one epoch, small batches, the edge
+    #: patches over every candidate (a VertexNet of one epoch on a few scenes keeps none at 0.5),
+    #: a coarse threshold grid. Its entry runs; it is not meant to score.
+    "smoke": Recipe(name="smoke", vertex_train=TrainStep(epochs=1, batch_size=16),
+                    edge_patches=EdgePatchStep(vertex_threshold=0.0),
+                    edge_train=TrainStep(epochs=1, batch_size=16, edge_features="xyz_rgb_gestalt"),
+                    tune=TuneStep(vertex_grid="0.1:0.9:0.2", edge_grid="0.1:0.9:0.2")),
+}
+
+
+class StepError(RuntimeError):
+    """A step that cannot do its work (no data for it): one line says why, no traceback."""
 
 
 @dataclass(frozen=True)
@@ -200,7 +213,7 @@ def _patch_points(run: Run, kind: str) -> int:
     return max(run.settings.recipe.patch_points, getattr(_preset(run), kind).n_points)
 
 
-def _gen_config(run: Run, kind: str):
+def _gen_config(run: Run, kind: str, vertex_threshold: float | None = None):
     from .dataset_gen import GenConfig
     from .multiview import MultiViewConfig
     from .patches import EdgePatchConfig
@@ -208,8 +221,9 @@ def _gen_config(run: Run, kind: str):
     step = getattr(run.settings.recipe, f"{kind}_patches")
     if kind == "vertex":
         return GenConfig(n_points=_patch_points(run, kind), seed=step.seed)
+    threshold = step.vertex_threshold if vertex_threshold is None else vertex_threshold
     return GenConfig(n_points=_patch_points(run, kind), edge_vertices=step.edge_vertices,
-                     vertex_weights=str(run.out / "vertex" / "vertex"), vertex_threshold=step.vertex_threshold,
+                     vertex_weights=str(run.out / "vertex" / "vertex"), vertex_threshold=threshold,
                      tta_rotations=step.tta_rotations, multiview=MultiViewConfig() if step.multiview else None,
                      label_radius=step.label_radius, seed=step.seed,
                      edge_patch=EdgePatchConfig(features=step.edge_features))
@@ -223,18 +237,36 @@ def _patches(run: Run, kind: str) -> dict[str, Any]:
 
     src = run.settings.sources
     out = run.out / "patches" / kind
-    generate(src.data, out, (kind,), _gen_config(run, kind), workers=run.workers, progress=run.progress and run.main,
-             split=src.split, limit=src.limit, part=(run.rank, run.world))
-    run.barrier()  # every part written before anyone totals them
-    summary = summarize_folder(out)
+
+    def make(vertex_threshold: float | None = None) -> dict[str, Any]:
+        generate(src.data, out, (kind,), _gen_config(run, kind, vertex_threshold), workers=run.workers,
+                 progress=run.progress and run.main, split=src.split, limit=src.limit, part=(run.rank, run.world))
+        run.barrier()  # every part written before anyone totals them
+        return summarize_folder(out)
+
+    summary = make()
+    extra: dict[str, Any] = {}
+    threshold = run.settings.recipe.edge_patches.vertex_threshold
+    if not summary["n_patches"] and kind == "edge" and threshold > 0:
+        # a VertexNet trained on too little keeps nothing: pair every candidate, as the entry's
+        # EdgeNet would then see them, rather than stop
+        log.warning("edge_patches: the VertexNet keeps no vertex at %.2f on %s: making the edge patches over "
+                    "every candidate instead (vertex threshold 0)", threshold, src.data)
+        run.barrier()
+        if run.main:
+            shutil.rmtree(out, ignore_errors=True)
+        run.barrier()
+        summary = make(0.0)
+        extra["vertex_threshold_used"] = 0.0
     if not summary["n_patches"]:
-        why = (f" (does the VertexNet keep any vertex at {run.settings.recipe.edge_patches.vertex_threshold}?)"
-               if kind == "edge" else "")
-        raise RuntimeError(f"{kind}_patches: no patches from {src.data} (split {src.split}){why}")
+        why = ("the scenes give no candidate vertex (no COLMAP points or Gestalt vertex blobs?)" if kind == "vertex"
+               else "the kept vertices give no candidate edge")
+        raise StepError(f"{kind}_patches: no patches from {src.data} (split {src.split}, "
+                        f"{summary.get('scenes', 0)} scenes): {why}")
     keys = (("n_patches", "n_shards", "scenes", "n_candidates_per_scene", "n_vertex_pos_per_scene", "cand_recall_1m")
             if kind == "vertex" else
             ("n_patches", "n_shards", "scenes", "n_proposals_per_scene", "n_edge_pos_per_scene", "proposal_recall"))
-    return {k: summary[k] for k in keys if k in summary}
+    return {**{k: summary[k] for k in keys if k in summary}, **extra}
 
 
 def _train(run: Run, kind: str) -> dict[str, Any]:
@@ -321,7 +353,7 @@ def step_tune(run: Run) -> dict[str, Any]:
                                  vertex_grid=parse_grid(tune.vertex_grid), edge_grid=parse_grid(tune.edge_grid),
                                  progress=run.progress)
     if sweep.get("status") != "ok":
-        raise RuntimeError(f"the threshold sweep of {tune.method} failed: {sweep.get('reason')}")
+        raise StepError(f"tune: the threshold sweep of {tune.method} failed: {sweep.get('reason')}")
     best = best_thresholds(sweep, f"{data} (split {split})")
     (run.weights / "pointnet_tuned.json").write_text(json.dumps(best, indent=1))
     folder = run.out / "tune"
@@ -577,7 +609,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         ap.error(str(exc))
     workers = a.workers or len(os.sched_getaffinity(0))
-    retrain(settings, a.out, start=a.start, workers=workers, device=a.device)
+    try:
+        retrain(settings, a.out, start=a.start, workers=workers, device=a.device)
+    except StepError as exc:
+        log.error("%s", exc)
+        return 2
     if rank == 0:
         log.info("entry ready: python script.py --weights %s", a.out / "weights")
     return 0

@@ -1,0 +1,181 @@
+"""``python -m s23dr.submit build / check``: the lean repo, and the rehearsal of the leaderboard's
+run of it (the harness's ``LD_PRELOAD`` shim, a fresh ``HOME``, a bare interpreter that gets its
+packages from the repo's ``packages/`` only)."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from s23dr.data import write_shards
+from s23dr.submit.build import BuildError, build, entry_modules
+from s23dr.submit.check import CheckConfig, check
+
+REPO = Path(__file__).resolve().parents[1]
+SIZE = (256, 192)
+DEV_ONLY_FILES = ("s23dr/synth/__init__.py", "s23dr/evaluate.py", "s23dr/viz.py", "s23dr/pointnet/train.py",
+                  "s23dr/pointnet/retrain.py", "s23dr/pointnet/dataset_gen.py", "handcrafted_baseline/tune.py",
+                  "s23dr/submit/__init__.py")
+
+
+def submit(*args: str, timeout: int = 900) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "s23dr.submit", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory, synth_row) -> dict[str, Path]:
+    """Four synthetic scenes with GT per variant, as tar shards."""
+    root = tmp_path_factory.mktemp("src")
+    out = {}
+    for variant, seeds in (("2025", (40, 41, 42, 43)), ("2026", (50, 51, 52, 53))):
+        out[variant] = root / variant
+        write_shards([synth_row(s, variant, SIZE) for s in seeds], out[variant], shard_size=4)
+    return out
+
+
+@pytest.fixture(scope="module")
+def lean(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("lean") / "repo"
+    build(out)
+    return out
+
+
+def test_build_writes_a_lean_repo(lean):
+    files = {p.relative_to(lean).as_posix() for p in lean.rglob("*") if p.is_file()}
+    assert {"script.py", "requirements.txt", "README.md", ".gitattributes", "weights/recipe.json",
+            "weights/entry.json", "weights/vertex_net.safetensors", "weights/edge_net.safetensors",
+            "s23dr/bootstrap.py", "s23dr/runner.py", "s23dr/pointnet/predict.py",
+            "handcrafted_baseline/methods.py"} <= files
+    assert not any(f.startswith(("tests/", "benchmarks/", "docs/")) for f in files)
+    assert not set(DEV_ONLY_FILES) & files
+    reqs = (lean / "requirements.txt").read_text()
+    for name in ("numpy>=", "pycolmap>=3.12", "webdataset>=", "datasets>=", "safetensors>=", "torch"):
+        assert name in reqs, name
+    for dev in ("numba", "manifold3d", "optuna", "matplotlib", "pytest"):
+        assert dev not in reqs, dev
+    card = (lean / "README.md").read_text()
+    assert card.startswith("---\nlibrary_name: s23dr\n") and "\n---\n" in card
+    assert "These weights are synthetic-trained" in card and "| train | `data/train2*/*.tar`" in card
+    assert "*.whl filter=lfs" in (lean / ".gitattributes").read_text()
+
+
+def test_build_command_prints_its_size_and_refuses_to_overwrite(tmp_path):
+    proc = submit("build", "--out", str(tmp_path / "r"))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().endswith("MB; weights: synthetic-trained") and f"{tmp_path / 'r'}: " in proc.stdout
+    again = submit("build", "--out", str(tmp_path / "r"))
+    assert again.returncode == 2 and "exists and is not empty" in again.stderr and "Traceback" not in again.stderr
+
+
+def test_a_load_time_import_of_a_dev_only_room_stops_the_build(tmp_path):
+    """A copy of the tree where the entry's own sample.py imports the generator when loaded."""
+    for part in ("script.py", "s23dr", "handcrafted_baseline"):
+        src = REPO / part
+        (shutil.copytree if src.is_dir() else shutil.copy2)(src, tmp_path / part)
+    assert "s23dr.synth" not in entry_modules(tmp_path)  # the demo's lazy import is a dev-only path
+    sample = tmp_path / "s23dr" / "sample.py"
+    sample.write_text(sample.read_text() + "\nfrom .synth import make_row  # noqa\n")
+    with pytest.raises(BuildError, match="s23dr/sample.py imports s23dr.synth at load time"):
+        entry_modules(tmp_path)
+
+
+@pytest.mark.parametrize("variant, name", [("2025", "submission.parquet"), ("2026", "submission.json")])
+def test_check_runs_the_lean_repo_as_the_harness_does(lean, data, tmp_path, variant, name):
+    rep = check(lean, str(data[variant]), CheckConfig(variant=variant, workdir=tmp_path / "w"))
+    assert rep.ok, rep.text()
+    text = rep.text()
+    assert "the harness's LD_PRELOAD shim" in text and "no connect() attempted" in text
+    assert f"file: {name}, 4 rows, columns order_id, wf_vertices, wf_edges, wf_classifications" in text
+    assert [r["part"] for r in rep.rows] == ["public", "public", "private", "private"]
+    assert all(r["method"] == "pointnet-tuned" for r in rep.rows)
+    assert rep.scores["n"] == 4 and 0 < rep.scores["hss"] <= 1
+    params = json.loads((tmp_path / "w" / "model" / "params.json").read_text())
+    assert params["submission_filenames"] == [name] and params["output_path"] == str(tmp_path / "w" / "model")
+    # the test set has no GT: the entry never saw it (so it never imported the scorer)
+    from s23dr.data import iter_rows
+
+    assert all(r.get("wf_vertices") is None for r in iter_rows(tmp_path / "w" / "data"))
+
+
+def test_check_finds_the_defects(lean, data, tmp_path):
+    """A run past the time limit, and an entry that tries the network (a copy of the repo whose
+    script.py opens a socket first), under the shim and under the Python-level guard."""
+    slow = check(lean, str(data["2025"]), CheckConfig(time_limit=2, workdir=tmp_path / "slow"))
+    assert not slow.ok and any("killed at the time limit (2 s)" in d for d in slow.defects)
+    assert any("no submission file submission.parquet" in d for d in slow.defects)
+    chatty = tmp_path / "chatty"
+    shutil.copytree(lean, chatty)
+    script = chatty / "script.py"
+    script.write_text(script.read_text().replace(
+        "def main(argv: list[str] | None = None) -> int:\n",
+        "def main(argv: list[str] | None = None) -> int:\n"
+        "    import socket\n    try:\n        socket.create_connection(('127.0.0.1', 9), timeout=1)\n"
+        "    except OSError:\n        pass\n", 1))
+    for guard, says in (("shim", "LD_PRELOAD shim"), ("python", "Python-level guard")):
+        rep = check(chatty, str(data["2025"]), CheckConfig(limit=2, guard=guard, workdir=tmp_path / guard))
+        assert says in rep.text()
+        assert [d for d in rep.defects if "the entry tried to connect 1 times" in d], rep.text()
+
+
+def test_check_command_exits_1_on_a_defect(lean, data):
+    bad = submit("check", str(lean), "--data", str(data["2026"]), "--limit", "1", "--time-limit", "1")
+    assert bad.returncode == 1 and "DEFECTS" in bad.stdout and "the rehearsal's files" in bad.stdout
+    assert "Traceback" not in bad.stderr
+
+
+# --------------------------------------------------------------------------- the bare interpreter
+
+@pytest.fixture(scope="module")
+def with_wheels(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("wheels") / "repo"
+    build(out, wheels=True)
+    return out
+
+
+@pytest.mark.slow
+def test_bare_interpreter_without_wheels_names_what_is_missing(lean, data, tmp_path):
+    rep = check(lean, str(data["2025"]), CheckConfig(bare=True, limit=1, workdir=tmp_path / "w"))
+    assert not rep.ok
+    line = next(d for d in rep.defects if "missing packages:" in d)
+    assert "pycolmap" in line and "webdataset" in line and "python -m s23dr.submit build --out DIR --wheels" in line
+    assert "script.py exited 3" in " ".join(rep.defects)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["2025", "2026"])
+def test_wheels_make_the_repo_run_in_a_bare_interpreter(with_wheels, data, tmp_path, variant):
+    """The issue's done-when: ``build --wheels`` -> ``check`` in a fresh environment holding only
+    torch, numpy, pandas, pyarrow, pillow and huggingface_hub, with connect() refused."""
+    wheels = {p.name.split("-")[0].lower() for p in (with_wheels / "packages").glob("*.whl")}
+    assert {"pycolmap", "opencv_python_headless", "webdataset", "datasets", "safetensors", "scipy"} <= wheels
+    assert "torch" not in wheels
+    rep = check(with_wheels, str(data[variant]), CheckConfig(variant=variant, bare=True, workdir=tmp_path / "w"))
+    assert rep.ok, rep.text()
+    text = rep.text()
+    assert "a fresh bare environment" in text and "no connect() attempted" in text
+    installed = next(l for l in rep.lines if l.startswith("packages: installing"))
+    assert "pycolmap" in installed and "(pip --no-index: no network)" in installed
+    assert all(r["method"] == "pointnet-tuned" for r in rep.rows) and rep.scores["n"] == 4
+
+
+@pytest.mark.slow
+def test_an_image_without_torch_runs_the_tuned_baseline(with_wheels, data, tmp_path):
+    """An interpreter without torch (the wheels hold none): every other package comes from
+    packages/, the PointNet methods are unavailable, said in the log and as the report's one
+    defect, and the entry writes the tuned baseline's wireframes instead of failing."""
+    from s23dr.submit.bare import BARE, fresh
+
+    python = fresh(tmp_path, packages=tuple(p for p in BARE if p != "torch"))
+    rep = check(with_wheels, str(data["2025"]), CheckConfig(python=str(python), limit=2, workdir=tmp_path / "w"))
+    (defect,) = rep.defects  # the run is sound, but the entry is not the one built: the report says so
+    assert defect.startswith("missing packages: torch") and "the leaderboard image brings its own" in defect
+    log = (tmp_path / "w" / "run.log").read_text()
+    assert "missing packages: torch" in log and "the methods that need them are unavailable" in log
+    assert "methods pointnet*: unavailable, package 'torch' is not installed" in log
+    assert all(r["method"] == "baseline-tuned" for r in rep.rows)
