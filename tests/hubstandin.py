@@ -139,7 +139,8 @@ def fake_sha(*parts: str) -> str:
 
 
 def hub_gitattributes(repo_type: str = "model") -> str:
-    """The ``.gitattributes`` the Hub's "initial commit" writes into a new ``repo_type`` repo."""
+    """The ``.gitattributes`` the Hub's "initial commit" writes into a new ``repo_type`` repo (its
+    patterns; a dataset's extras come after the model list here)."""
     text = "".join(p + _LFS_ATTRS for p in _MODEL_LFS)
     if repo_type == "dataset":
         for title, patterns in _DATASET_LFS:
@@ -836,7 +837,7 @@ class StandinHub:
         try:
             items = [json.loads(line) for line in body.splitlines() if line.strip()]
         except ValueError as e:
-            raise _Reply(400, message=f"Invalid NDJSON commit payload: {e}")
+            raise _Reply(400, message=f"Invalid NDJSON commit payload: {e}") from None
         if not items or not isinstance(items[0], dict) or items[0].get("key") != "header":
             raise _Reply(400, message="The commit payload must start with a header")
         header = items[0].get("value") or {}
@@ -864,7 +865,7 @@ class StandinHub:
                                    if value.get("encoding", "base64") == "base64"
                                    else str(value.get("content", "")).encode())
                     except (binascii.Error, ValueError):
-                        raise _Reply(400, message=f"Invalid base64 content for {path}")
+                        raise _Reply(400, message=f"Invalid base64 content for {path}") from None
                     if len(content) >= LFS_THRESHOLD:
                         raise _Reply(400, message=(
                             "Your push was rejected because it contains files larger than 10 MiB. Please use "
@@ -1147,7 +1148,7 @@ class _Handler(BaseHTTPRequestHandler):
         try:
             data = json.loads(self.body() or b"{}")
         except ValueError:
-            raise _Reply(400, message="Invalid JSON body")
+            raise _Reply(400, message="Invalid JSON body") from None
         if not isinstance(data, dict):
             raise _Reply(400, message="The JSON body must be an object")
         return data

@@ -475,6 +475,7 @@ def test_xet_uploads_are_not_served(hub, tmp_path):
     """hf_xet installed: huggingface_hub uploads "lfs" files through Xet whatever the server says,
     so only HF_HUB_DISABLE_XET (set by env()) takes it to the LFS batch API; without it, the push
     stops at the unserved xet-write-token route, and says so."""
+    pytest.importorskip("hf_xet")
     folder = tmp_path / "e"
     (folder / "w").mkdir(parents=True)
     (folder / ".gitattributes").write_text(ATTRS)
@@ -482,7 +483,7 @@ def test_xet_uploads_are_not_served(hub, tmp_path):
     hub.clear()
     out, _ = push(hub, "standin-user/xet", folder, xet=True)
     assert out["attrs"][0] == "ok"  # a regular file needs no Xet
-    assert out["folder"][0] == "ConnectionError" and "xet-write-token" in out["folder"][2]
+    assert out["folder"][0] != "ok" and "xet-write-token" in out["folder"][2]  # hf_xet's ConnectionError
     assert hub.unserved == [("GET", "/api/models/standin-user/xet/xet-write-token/main")]
     assert hub.lfs_paths("standin-user/xet") == []
 

@@ -179,3 +179,44 @@ def test_an_image_without_torch_runs_the_tuned_baseline(with_wheels, data, tmp_p
     assert "missing packages: torch" in log and "the methods that need them are unavailable" in log
     assert "methods pointnet*: unavailable, package 'torch' is not installed" in log
     assert all(r["method"] == "baseline-tuned" for r in rep.rows)
+
+
+# --------------------------------------------------------------------------- push, through the stand-in hub
+
+@pytest.mark.slow
+def test_push_round_trips_through_the_hub(with_wheels, data, tmp_path):
+    """``push`` creates the private model repo and uploads the repo (weights and wheels as LFS);
+    what the leaderboard would ``snapshot_download`` is the same files, and passes ``check``."""
+    from hubstandin import StandinHub
+
+    token = "hf_standinSECRETtoken0123456789"
+    repo = "standin-user/s23dr-entry"
+    with StandinHub(tmp_path / "hub") as hub:
+        env = hub.env(token) | {"PYTHONPATH": str(REPO)}
+        push = subprocess.run([sys.executable, "-m", "s23dr.submit", "push", str(with_wheels), "--repo", repo,
+                               "--private"], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
+        assert push.returncode == 0, push.stderr[-3000:]
+        assert token not in push.stdout + push.stderr and "/commit/" in push.stdout
+        lfs = hub.lfs_paths(repo)
+        assert {"weights/vertex_net.safetensors", "weights/edge_net.safetensors"} <= set(lfs)
+        assert {p for p in lfs if p.startswith("packages/")} == {
+            f"packages/{w.name}" for w in (with_wheels / "packages").glob("*.whl")}
+        assert "script.py" in hub.regular_paths(repo) and not hub.unserved
+        assert [c["summary"] for c in hub.commits(repo)][:2] == [
+            "s23dr submission (python -m s23dr.submit build)", "LFS rules of the s23dr submission repo"]
+        got = tmp_path / "model"
+        fetch = subprocess.run([sys.executable, "-c", "import sys; from huggingface_hub import snapshot_download; "
+                                "snapshot_download(sys.argv[1], repo_type='model', local_dir=sys.argv[2])",
+                                repo, str(got)], env=env, capture_output=True, text=True, timeout=600)
+        assert fetch.returncode == 0, fetch.stderr[-3000:]
+        again = subprocess.run([sys.executable, "-m", "s23dr.submit", "push", str(with_wheels), "--repo", repo],
+                               env=hub.env(None) | {"PYTHONPATH": str(REPO)}, cwd=tmp_path, capture_output=True,
+                               text=True, timeout=300)  # no token: one clear line
+        assert again.returncode == 2 and "Traceback" not in again.stderr
+        assert "refused to let this token write" in again.stderr or "401" in again.stderr
+    sent = {p.relative_to(with_wheels).as_posix(): p.read_bytes() for p in with_wheels.rglob("*") if p.is_file()}
+    back = {p.relative_to(got).as_posix(): p.read_bytes() for p in got.rglob("*")
+            if p.is_file() and ".cache" not in p.relative_to(got).parts}
+    assert back == sent
+    rep = check(got, str(data["2026"]), CheckConfig(variant="2026", limit=2, workdir=tmp_path / "w"))
+    assert rep.ok, rep.text()
