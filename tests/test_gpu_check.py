@@ -58,25 +58,35 @@ def test_first_sample_check(monkeypatch, rows, mode, ok, says):
     assert "S23DR_DEVICE" not in os.environ  # the check leaves the choice to script.py
 
 
+def run_entry(data: Path, out: Path, *extra: str, env: dict[str, str] | None = None) -> tuple[list[dict], str]:
+    """``script.py`` on ``data`` with 2 workers (spawned, as where CUDA is); its rows and log."""
+    proc = subprocess.run([sys.executable, str(REPO / "script.py"), "--data", str(data), "--method", "pointnet-tuned",
+                           "--workers", "2", "--output", str(out), *extra],
+                          env={**os.environ, "PYTHONPATH": f"{TESTS}{os.pathsep}{REPO}", **(env or {})},
+                          cwd=out.parent, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-4000:]
+    return pq.read_table(out).to_pylist(), proc.stderr
+
+
+@pytest.fixture(scope="module")
+def cpu_run(rows, tmp_path_factory) -> tuple[Path, list[dict]]:
+    root = tmp_path_factory.mktemp("gpu")
+    write_shards(rows, root / "data", shard_size=2)
+    got, _ = run_entry(root / "data", root / "cpu.parquet", "--device", "cpu")
+    assert any(len(r["wf_edges"]) > 1 for r in got)  # real wireframes are compared
+    return root / "data", got
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["same", "wrong"])
-def test_script_goes_cpu_only_when_the_gpu_disagrees(tmp_path, rows, mode):
-    """The whole entry with 2 workers (spawned, as where CUDA is): the log says what the check found,
-    and the submission is the CPU run's either way."""
-    write_shards(rows, tmp_path / "data", shard_size=2)
-    outs = {}
-    for name, extra, env in (("cpu", ["--device", "cpu"], {}), (mode, [], {"FAKE_CUDA": mode})):
-        out = tmp_path / f"{name}.parquet"
-        proc = subprocess.run([sys.executable, str(REPO / "script.py"), "--data", str(tmp_path / "data"),
-                               "--method", "pointnet-tuned", "--workers", "2", "--output", str(out), *extra],
-                              env={**os.environ, "PYTHONPATH": f"{TESTS}{os.pathsep}{REPO}", **env},
-                              cwd=tmp_path, capture_output=True, text=True, timeout=600)
-        assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-4000:]
-        outs[name] = pq.read_table(out).to_pylist()
-        log = proc.stderr
+def test_script_goes_cpu_only_when_the_gpu_disagrees(cpu_run, tmp_path, mode):
+    """The whole entry with 2 workers on the fake CUDA: the log says what the check found, and the
+    submission is the CPU run's either way."""
+    data, want = cpu_run
+    got, log = run_entry(data, tmp_path / f"{mode}.parquet", env={"FAKE_CUDA": mode})
     if mode == "same":
         assert "GPU check: the GPU and the CPU agree" in log and "the nets run on CUDA" in log
+        assert "net server: the nets run in this process on cuda for 2 workers" in log
     else:
         assert "GPU check: the GPU's wireframe differs from the CPU's" in log and "CPU-only" in log
-    assert outs["cpu"] == outs[mode]
-    assert any(len(r["wf_edges"]) > 1 for r in outs["cpu"])  # real wireframes were compared
+    assert got == want

@@ -73,6 +73,16 @@ def test_build_command_prints_its_size_and_refuses_to_overwrite(tmp_path):
     assert again.returncode == 2 and "exists and is not empty" in again.stderr and "Traceback" not in again.stderr
 
 
+def test_wheels_for_manylinux2014_alone_fail_loudly_on_pycolmap(tmp_path):
+    """pycolmap >= 3.12 ships manylinux_2_28 wheels only: with the old tags alone there is no wheel
+    set, and the build says which requirement, instead of taking pycolmap 0.6.1."""
+    proc = submit("build", "--out", str(tmp_path / "r"), "--wheels", "--python-version", "3.10",
+                  "--platform", "manylinux2014_x86_64", timeout=600)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert "no wheel set for Python 3.10, platform tag manylinux2014_x86_64" in proc.stderr
+    assert "pycolmap>=3.12 (from versions: 0.4.0, 0.5.0, 0.6.0, 0.6.1)" in proc.stderr
+
+
 def test_a_load_time_import_of_a_dev_only_room_stops_the_build(tmp_path):
     """A copy of the tree where the entry's own sample.py imports the generator when loaded."""
     for part in ("script.py", "s23dr", "handcrafted_baseline"):

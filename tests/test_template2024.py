@@ -5,10 +5,8 @@ where they score as the same rows from a parquet repo."""
 from __future__ import annotations
 
 import functools
-import io
 import subprocess
 import sys
-import tarfile
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +16,7 @@ from PIL import Image
 
 from hubstandin import StandinHub, make_parquet_repo, make_script_repo, row_to_template2024
 from rowfactory import tiny_row
+from test_layouts import write_tar
 from s23dr import data
 from s23dr.data.__main__ import main as data_main
 from s23dr.sample import Scene
@@ -35,17 +34,6 @@ FORMS = {  # (variant, cameras, COLMAP files)
 @functools.lru_cache(maxsize=None)
 def row(variant: str) -> dict:
     return tiny_row(variant, seed=21, n_points=150, pose_only=(1,) if variant == "2026" else ())
-
-
-def write_tar(path: Path, samples: list[tuple[str, dict[str, bytes]]]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tarfile.open(path, "w") as tar:
-        for key, members in samples:
-            for suffix, blob in members.items():
-                info = tarfile.TarInfo(f"{key}.{suffix}")
-                info.size = len(blob)
-                tar.addfile(info, io.BytesIO(blob))
-    return path
 
 
 def assert_same_scene(want: Scene, got: Scene, depth_atol: float) -> None:

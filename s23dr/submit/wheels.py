@@ -71,8 +71,9 @@ def download(requirements: Path, out: Path, python_version: str | None = None,
            "--python-version", version, "--implementation", "cp", "-r", str(reqs)]
     for tag in platforms or ():
         cmd += ["--platform", tag]
-    where = f"Python {version}, " + (f"{len(platforms)} platform tags {platforms[0]} .. {platforms[-1]}"
-                                    if platforms else "this machine's platform")
+    tags = (f"platform tag {platforms[0]}" if len(platforms) == 1 else
+            f"{len(platforms)} platform tags {platforms[0]} .. {platforms[-1]}") if platforms else "this machine's platform"
+    where = f"Python {version}, {tags}"
     log.info("downloading the runtime wheels for %s into %s", where, out)
     proc = subprocess.run(cmd, capture_output=True, text=True)
     reqs.unlink()
