@@ -23,9 +23,11 @@ from typing import Any, Iterable, NamedTuple
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["EdgePR", "edge_precision_recall", "pooled", "THRESH"]
+__all__ = ["EDGE_FIELDS", "EdgePR", "edge_fields", "edge_precision_recall", "pooled", "THRESH"]
 
 THRESH = 0.5  #: metres, per endpoint
+#: the fields of an evaluator's record (and a sweep's grid point) that ``edge_fields`` fills
+EDGE_FIELDS: tuple[str, ...] = ("edge_tp", "edge_n_pred", "edge_n_gt", "edge_precision", "edge_recall")
 
 
 class EdgePR(NamedTuple):
@@ -85,3 +87,9 @@ def pooled(results: Iterable[EdgePR]) -> EdgePR:
     for r in results:
         tp, n_pred, n_gt = tp + r.tp, n_pred + r.n_pred, n_gt + r.n_gt
     return _rates(tp, n_pred, n_gt)
+
+
+def edge_fields(pred: Any, gt: Any) -> dict[str, Any]:
+    """The record fields ``EDGE_FIELDS`` of one predicted wireframe against the GT wireframe."""
+    r = edge_precision_recall(pred.vertices, pred.edges, gt.vertices, gt.edges)
+    return dict(zip(EDGE_FIELDS, (r.tp, r.n_pred, r.n_gt, r.precision, r.recall)))

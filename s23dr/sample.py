@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
+from .depth import depth_mm
 from .geometry import Camera, up_from_cameras
 
 log = logging.getLogger(__name__)
@@ -257,13 +258,11 @@ def _is_file(img: Any) -> bool:
 
 def _depth_views(images: Sequence[Any], unit: str | None = None) -> Sequence[Any]:
     """The depth views; those of an encoded row (files' bytes) decoded here and brought to 16-bit
-    millimetres by the data layer's own rule (``s23dr.data.members.depth_mm``: ``S23DR_DEPTH_UNIT``,
+    millimetres by the data layer's own rule (``s23dr.depth.depth_mm``: ``S23DR_DEPTH_UNIT``,
     else ``unit``, the one the row's layout named (``__depth_unit__``), else the unit guessed from
     all views), as it does for the rows it decodes itself."""
     if not any(_is_file(d) for d in images):
         return images
-    from .data.members import depth_mm
-
     return depth_mm([_to_array(d) for d in images], unit)
 
 

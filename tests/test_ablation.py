@@ -1,7 +1,7 @@
 """Edge precision/recall, the paper's Table I (ablation) and the threshold sweeps of ``s23dr.evaluate``.
 
 Nothing here needs trained weights: stand-in methods take the pointnet names in a
-monkeypatched registry, and a stand-in pipeline implements ``evaluate.ThresholdPipeline``.
+monkeypatched registry, and a stand-in pipeline implements ``evaluate.ThresholdPipeline`` (``s23dr.sweep``'s).
 """
 from __future__ import annotations
 

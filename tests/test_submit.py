@@ -18,7 +18,7 @@ from s23dr.submit.check import CheckConfig, check
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = (256, 192)
-DEV_ONLY_FILES = ("s23dr/synth/__init__.py", "s23dr/evaluate.py", "s23dr/viz.py", "s23dr/pointnet/train.py",
+DEV_ONLY_FILES = ("s23dr/synth/__init__.py", "s23dr/evaluate/__init__.py", "s23dr/sweep.py", "s23dr/viz.py", "s23dr/pointnet/train.py",
                   "s23dr/pointnet/retrain.py", "s23dr/pointnet/dataset_gen.py", "handcrafted_baseline/tune.py",
                   "s23dr/submit/__init__.py")
 

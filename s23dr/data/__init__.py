@@ -11,6 +11,7 @@ for it and goes on.
 The package, one module a concern:
 
 - ``sources``  what a source argument names (local files, ``/tmp/data``, hub id) and splits;
+- ``names``    what a member's name stands for (field, view, extension; ``--members``);
 - ``members``  one sample's members (tar members or hub columns) -> one canonical row;
 - ``shards``   tar shards through ``webdataset``, parquet through ``pyarrow``;
 - ``hub``      hub ids: plain data repos via ``datasets``, loading-script repos via their files;
@@ -28,9 +29,10 @@ import os
 from itertools import islice
 from typing import Any, Iterator
 
-from .members import (COLMAP_FIELDS, DEPTH_UNIT_ENV, ERROR_KEY, ERROR_ROW_FIELDS, FLOAT32_FIELDS,
-                      IMAGE_FIELDS, MEMBERS_ENV, REQUIRED_FIELDS, DataError, canonical_row, check_members,
-                      decode_sample, error_row, map_sample)
+from ..depth import DEPTH_UNIT_ENV
+from .members import ERROR_KEY, ERROR_ROW_FIELDS, canonical_row, decode_sample, error_row, map_sample
+from .names import (COLMAP_FIELDS, FLOAT32_FIELDS, IMAGE_FIELDS, MEMBERS_ENV, REQUIRED_FIELDS, DataError,
+                    check_members)
 from .shards import count_file, is_parquet, raw_samples, read_shard
 from .sources import (COMPETITION_DATA, SHARD_SUFFIXES, Source, canonical_split, list_shards, resolve,
                       split_of)

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 from typing import Any, Iterator
 from urllib.parse import quote
 
-from .members import DataError, canonical_row
+from .members import canonical_row
+from .names import DataError
 from .shards import is_parquet, read_parquet, read_tar
 from .sources import DATA_SUFFIXES, canonical_split, natural_key, several_splits_error, split_of
 

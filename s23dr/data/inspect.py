@@ -20,8 +20,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from .members import (COLMAP_FIELDS, COLMAP_PARTS, ERROR_KEY, IMAGE_EXTS, IMAGE_FIELDS, KNOWN_FIELDS,
-                      MEMBERS_ENV, MappedSample, Member, canonical_row, map_sample)
+from .members import ERROR_KEY, MappedSample, canonical_row, map_sample
+from .names import COLMAP_FIELDS, COLMAP_PARTS, IMAGE_EXTS, IMAGE_FIELDS, KNOWN_FIELDS, MEMBERS_ENV, Member
 from .shards import file_samples, is_parquet
 from .sources import resolve
 

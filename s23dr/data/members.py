@@ -36,12 +36,9 @@ the ``Scene`` needs is a ``DataError`` naming both (the readers turn it into an 
 """
 from __future__ import annotations
 
-import functools
 import io
 import json
 import logging
-import os
-import re
 import zipfile
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -49,87 +46,21 @@ from typing import Any, Mapping
 import numpy as np
 from PIL import Image
 
+from ..depth import depth_unit, to_mm
+from .names import (COLMAP_FIELDS, COLMAP_NEEDED, COLMAP_PARTS, FLOAT32_FIELDS, IMAGE_EXTS, IMAGE_FIELDS,
+                    KNOWN_FIELDS, REQUIRED_FIELDS, DataError, Member, member_names, parse_member)
+
 log = logging.getLogger("s23dr.data")
 
-#: per-view image fields of a canonical row
-IMAGE_FIELDS: tuple[str, ...] = ("gestalt", "ade", "depth")
-COLMAP_FIELDS: tuple[str, ...] = ("colmap_binary", "colmap")
-#: camera fields stored as float32 (as on the hub)
-FLOAT32_FIELDS: tuple[str, ...] = ("K", "R", "t")
-#: fields with one value per view, which may come as one member per view
-PER_VIEW_FIELDS: tuple[str, ...] = (*IMAGE_FIELDS, *FLOAT32_FIELDS, "pose_only_in_colmap")
-#: what a ``Scene`` needs besides one of ``COLMAP_FIELDS``
-REQUIRED_FIELDS: tuple[str, ...] = ("image_ids", *IMAGE_FIELDS, *FLOAT32_FIELDS)
-#: fields of the documented schema that a sample may have
-KNOWN_FIELDS: frozenset[str] = frozenset({
-    "order_id", *REQUIRED_FIELDS, *COLMAP_FIELDS, "pose_only_in_colmap",
-    "wf_vertices", "wf_edges", "wf_classifications"})
-#: the files of a COLMAP model, as the raw members of a sample (``points3d`` in the 2024 template)
-COLMAP_PARTS: tuple[str, ...] = ("cameras", "images", "points3D", "rigs", "frames")
-#: the parts a model needs (``rigs`` / ``frames`` only in COLMAP's newer layout)
-COLMAP_NEEDED: tuple[str, ...] = COLMAP_PARTS[:3]
-#: what a member may be mapped to: a canonical field, a COLMAP part, or ``fields`` (an object of fields)
-OBJECT_TARGET = "fields"
-#: other names of canonical fields in foreign layouts -> ``(field, depth unit named by it)``; the
-#: organisers' 2024 template's among them (``docs/hoho_format.md`` §4). ``--members`` adds to it.
-NAMES: dict[str, tuple[str, str | None]] = {
-    "ade20k": ("ade", None), "ade_20k": ("ade", None), "depths": ("depth", None), "gestalts": ("gestalt", None),
-    "depthcm": ("depth", "cm"), "depth_cm": ("depth", "cm"), "depthmm": ("depth", "mm"), "depth_mm": ("depth", "mm"),
-    "k": ("K", None), "r": ("R", None), "T": ("t", None),
-    "points3d": ("points3D", None), "points3D": ("points3D", None), "cameras": ("cameras", None),
-    "images": ("images", None), "rigs": ("rigs", None), "frames": ("frames", None),
-    "edge_semantics": ("wf_classifications", None), "wireframe": (OBJECT_TARGET, None), "mesh": (OBJECT_TARGET, None),
-}
-#: environment variable holding extra ``NAME=FIELD[:UNIT]`` entries (``--members`` sets it)
-MEMBERS_ENV = "S23DR_MEMBERS"
-IMAGE_EXTS: frozenset[str] = frozenset({"png", "jpg", "jpeg", "webp", "tif", "tiff", "bmp"})
 #: the file signatures of the images an encoded row keeps as bytes (PNG, JPEG, WebP)
 ENCODED_MAGIC: tuple[bytes, ...] = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff", b"RIFF")
-VALUE_EXTS: frozenset[str] = frozenset({"json", "npy", "npz", "txt", "zip", "bin"})
-#: extensions of a member that holds an object of fields
-OBJECT_EXTS: frozenset[str] = frozenset({"json", "npz"})
 #: the field of an error row holding why its sample could not be decoded
 ERROR_KEY = "__error__"
 #: fields of a bad sample's JSON kept in its error row (so its GT still scores)
 ERROR_ROW_FIELDS: tuple[str, ...] = ("wf_vertices", "wf_edges", "wf_classifications")
-#: environment variable that fixes the depth unit ("mm", "cm" or "m") instead of guessing it
-DEPTH_UNIT_ENV = "S23DR_DEPTH_UNIT"
 #: the field of a row whose depth unit its layout named (``depthcm``): an encoded row's depth files
 #: are brought to millimetres by it in ``Scene.from_row``
 DEPTH_UNIT_KEY = "__depth_unit__"
-DEPTH_SCALE_TO_MM: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
-
-_VIEW_SUFFIX = re.compile(r"^(?P<name>.+?)[_-](?P<view>\d+)$")
-
-
-class DataError(ValueError):
-    """A source that cannot be read: nothing there, or a sample that cannot be mapped."""
-
-
-@dataclass(frozen=True)
-class Member:
-    """How one member suffix was understood: its canonical field, view token and extension."""
-
-    suffix: str
-    field: str | None  # "__meta__" for an object of fields (JSON, npz); None when unmapped
-    view: str | None = None
-    ext: str | None = None  # None for a bare member
-    problem: str | None = None
-    unit: str | None = None  # the depth unit its name gives ("depthcm": "cm")
-    name: str | None = None  # the name as stored, where it is not the field's ("depthcm", "k")
-
-    @property
-    def target(self) -> str:
-        """What the member became, for people: ``depth[3]``, ``K``, ``(fields)``, ``UNMAPPED``."""
-        if self.field is None:
-            return f"UNMAPPED: {self.problem}"
-        if self.field == "__meta__":
-            return f"({'JSON' if self.ext == 'json' else self.ext} object of fields)"
-        if self.field in COLMAP_PARTS:
-            return f"COLMAP {self.field}"
-        out = f"{self.field}[{self.view}]" if self.view is not None else self.field
-        return out + (f" (in {self.unit})" if self.unit else "")
-
 
 @dataclass
 class MappedSample:
@@ -175,81 +106,6 @@ class DepthInfo:
     @property
     def guessed(self) -> bool:
         return self.basis == "guess"
-
-
-# --------------------------------------------------------------------------- parsing
-
-def member_names(extra: str | None = None) -> dict[str, tuple[str, str | None]]:
-    """``NAMES`` plus the entries of ``extra`` (default: ``MEMBERS_ENV``), which win."""
-    spec = os.environ.get(MEMBERS_ENV, "") if extra is None else extra
-    return {**NAMES, **_parse_names(spec)} if spec.strip() else NAMES
-
-
-@functools.lru_cache(maxsize=16)
-def _parse_names(spec: str) -> dict[str, tuple[str, str | None]]:
-    out: dict[str, tuple[str, str | None]] = {}
-    for entry in filter(None, (e.strip() for e in spec.split(","))):
-        name, eq, target = entry.partition("=")
-        field, _, unit = target.strip().partition(":")
-        name, field, unit = name.strip(), field.strip(), unit.strip() or None
-        if not eq or not name or not field:
-            raise DataError(f"--members entry {entry!r}: expected NAME=FIELD or NAME=depth:UNIT")
-        if field not in KNOWN_FIELDS and field not in COLMAP_PARTS and field != OBJECT_TARGET:
-            raise DataError(f"--members entry {entry!r}: {field!r} is not a field of a HoHo row (one of "
-                            f"{', '.join(sorted(KNOWN_FIELDS))}), a COLMAP file ({', '.join(COLMAP_PARTS)}) "
-                            f"or {OBJECT_TARGET!r} (an object of fields)")
-        if unit is not None and (field != "depth" or unit not in DEPTH_SCALE_TO_MM):
-            raise DataError(f"--members entry {entry!r}: a unit is given for depth only, one of "
-                            f"{', '.join(DEPTH_SCALE_TO_MM)}")
-        out[name] = (field, unit)
-    return out
-
-
-def check_members(spec: str) -> str:
-    """``spec`` when it parses as ``--members`` entries; ``DataError`` naming the bad entry if not."""
-    _parse_names(spec)
-    return spec
-
-
-def parse_member(suffix: str, names: Mapping[str, tuple[str, str | None]] | None = None) -> Member:
-    """The field, view token and extension a member suffix stands for (no bytes read).
-    ``names``: other names of fields (default ``member_names()``)."""
-    names = member_names() if names is None else names
-
-    def field(stored: str, view: str | None, ext: str | None) -> Member:
-        name, unit = names.get(stored, (stored, None))
-        if name == OBJECT_TARGET:
-            if ext in OBJECT_EXTS and view is None:
-                return Member(suffix, "__meta__", ext=ext, name=stored)
-            return Member(suffix, None, view, ext, f"{stored!r} holds fields, but is not a .json or .npz object")
-        if name in COLMAP_PARTS and view is None and ext not in ("bin", "txt", None):
-            name = stored  # a COLMAP file is .bin, .txt or bare; "images.png" is no such file
-        return Member(suffix, name, view, ext, unit=unit, name=stored if name != stored else None)
-
-    parts = suffix.split(".")
-    if len(parts) == 1:
-        if parts[0].lower() == "json":
-            return Member(suffix, "__meta__", ext="json")
-        name = names.get(parts[0], (parts[0], None))[0]
-        if name in COLMAP_FIELDS or name in COLMAP_PARTS:
-            return field(parts[0], None, None)
-        return Member(suffix, None, problem="a bare member (no extension) that is not a COLMAP field or file")
-    ext = parts[-1].lower()
-    stem = parts[:-1]
-    if ext not in IMAGE_EXTS and ext not in VALUE_EXTS:
-        return Member(suffix, None, ext=ext, problem=f"unknown extension {ext!r}")
-    if len(stem) == 1:
-        if stem[0] == "meta" and ext == "json":
-            return Member(suffix, "__meta__", ext="json")
-        m = _VIEW_SUFFIX.match(stem[0])
-        if m and (ext in IMAGE_EXTS or names.get(m["name"], (m["name"],))[0] in PER_VIEW_FIELDS):
-            return field(m["name"], m["view"], ext)
-        if ext == "npz":  # an archive of named arrays: always an object of fields
-            return Member(suffix, "__meta__", ext=ext, name=stem[0])
-        return field(stem[0], None, ext)
-    if len(stem) == 2 and stem[0] and stem[1]:
-        return field(stem[0], stem[1], ext)
-    return Member(suffix, None, ext=ext, problem="expected FIELD[.VIEW].EXT")
 
 
 # --------------------------------------------------------------------------- decoding
@@ -529,55 +385,6 @@ def float32_lists(value: Any) -> Any:
 
 # --------------------------------------------------------------------------- depth
 
-def guess_depth_unit(median: float, is_float: bool) -> str:
-    """The unit of depth values whose valid median is ``median``.
-
-    A house seen from the 10-40 m of the HoHo cameras has a median depth of about 8-40 m:
-    8 000-40 000 in millimetres, 800-4 000 in centimetres, 8-40 in metres. 16-bit PNGs are
-    documented as millimetres and are only called centimetres below 2 000 (2 m in mm);
-    float images are metres below 500.
-    """
-    if is_float:
-        return "m" if median < 500 else "cm" if median < 5500 else "mm"
-    return "m" if median < 200 else "cm" if median < 2000 else "mm"
-
-
-def depth_unit(arrays: list[np.ndarray], named: str | None = None) -> tuple[str, str, float]:
-    """``(unit, basis, median of the valid raw values)`` of one sample's depth arrays (2-D). The
-    unit is ``S23DR_DEPTH_UNIT``'s when set (basis "env"), else the one the member's name gave
-    (``named``, basis "name": ``depthcm``), else ``guess_depth_unit`` on every 7th pixel of every
-    view (basis "guess")."""
-    is_float = any(a.dtype.kind == "f" for a in arrays)
-    sample = np.concatenate([a[::7, ::7].ravel() for a in arrays]).astype(np.float64)
-    valid = sample[np.isfinite(sample) & (sample > 0)]
-    median = float(np.median(valid)) if valid.size else 0.0
-    fixed = os.environ.get(DEPTH_UNIT_ENV, "").strip().lower()
-    if fixed and fixed not in DEPTH_SCALE_TO_MM:
-        raise DataError(f"{DEPTH_UNIT_ENV}={fixed!r}: expected one of {sorted(DEPTH_SCALE_TO_MM)}")
-    if fixed:
-        return fixed, "env", median
-    if named is not None:
-        return named, "name", median
-    return (guess_depth_unit(median, is_float) if valid.size else "mm"), "guess", median
-
-
-def _to_mm(a: np.ndarray, unit: str) -> np.ndarray:
-    """A depth array in ``unit`` -> 16-bit millimetres (non-finite -> 0, clipped to 65 535)."""
-    mm = np.nan_to_num(a.astype(np.float64) * DEPTH_SCALE_TO_MM[unit], nan=0.0, posinf=0.0, neginf=0.0)
-    return np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
-
-
-def depth_mm(arrays: list[np.ndarray], named: str | None = None) -> list[np.ndarray]:
-    """One sample's decoded depth arrays, in any unit -> 16-bit millimetre arrays, by the rule of
-    ``normalise_depth`` (what ``Scene.from_row`` applies to the depth of an encoded row, with the
-    unit its layout named, ``DEPTH_UNIT_KEY``)."""
-    arrays = [a[..., 0] if a.ndim == 3 else a for a in arrays]
-    unit = depth_unit(arrays, named)[0]
-    if unit == "mm" and all(a.dtype == np.uint16 for a in arrays):
-        return arrays
-    return [_to_mm(a, unit) for a in arrays]
-
-
 def normalise_depth(images: list[Any], named: str | None = None) -> tuple[list[Any], DepthInfo]:
     """Depth images -> 16-bit millimetre PIL images (unchanged when they already are);
     ``named``: the unit the members' name gave (``depth_unit``)."""
@@ -590,7 +397,7 @@ def normalise_depth(images: list[Any], named: str | None = None) -> tuple[list[A
            + ("array" if isinstance(images[0], np.ndarray) else getattr(images[0], "format", None) or "image"))
     if pil16 and unit == "mm":
         return list(images), DepthInfo(src, unit, basis, median, False)
-    return [Image.fromarray(_to_mm(a, unit)) for a in arrays], DepthInfo(src, unit, basis, median, True)
+    return [Image.fromarray(to_mm(a, unit)) for a in arrays], DepthInfo(src, unit, basis, median, True)
 
 
 # --------------------------------------------------------------------------- hub rows

@@ -18,7 +18,8 @@ import tarfile
 from pathlib import Path
 from typing import IO, Any, Iterator
 
-from .members import DataError, canonical_row, decode_sample, error_row
+from .members import canonical_row, decode_sample, error_row
+from .names import DataError
 
 log = logging.getLogger("s23dr.data")
 

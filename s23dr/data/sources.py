@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-from .members import DataError
+from .names import DataError
 
 log = logging.getLogger("s23dr.data")
 

@@ -30,7 +30,8 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 from PIL import Image
 
-from .members import COLMAP_FIELDS, FLOAT32_FIELDS, IMAGE_FIELDS, DataError, float32_lists
+from .members import float32_lists
+from .names import COLMAP_FIELDS, FLOAT32_FIELDS, IMAGE_FIELDS, DataError
 
 log = logging.getLogger("s23dr.data")
 

@@ -323,7 +323,7 @@ def process_shard(shard: InputShard, kinds: tuple[str, ...], out: Path, cfg: Gen
         p.parent.mkdir(parents=True, exist_ok=True)
         tensors = _concat(acc[k], k, cfg.n_points, VERTEX_CHANNELS if k == "vertex" else cfg.edge_patch.channels)
         tmp = p.with_name(p.name + ".part")
-        save_file(tensors, str(tmp), metadata={"source": shard.name, "kind": k})
+        save_file(tensors, str(tmp), metadata={"s23dr": f"{k} {shard.name}"})  # one key: a fixed byte order
         info = {"shard": shard.name, "kind": k, "n_patches": len(tensors["points"]), "scenes": scene_stats}
         p.with_suffix(".json").write_text(json.dumps(info, indent=1))  # before the shard: a shard always has its JSON
         os.replace(tmp, p)

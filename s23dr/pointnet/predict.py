@@ -28,7 +28,7 @@ Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
 ``weights/edge_net`` by default) on first use; the patch sizes follow the loaded models'
 ``n_points``. ``last_metrics`` holds per-stage timings and counts of the latest scene.
 
-The pipeline follows ``evaluate.ThresholdPipeline``: ``score(scene)`` runs Stage 1 and VertexNet
+The pipeline follows ``sweep.ThresholdPipeline``: ``score(scene)`` runs Stage 1 and VertexNet
 on every candidate once; ``assemble(scored, vertex_threshold, edge_threshold)`` thresholds,
 merges, proposes pairs and runs EdgeNet once per distinct kept-vertex set (cached in the
 scored scene), so threshold sweeps re-threshold edges for free. ``predict`` is

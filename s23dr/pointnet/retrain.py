@@ -96,7 +96,7 @@ class TrainStep:
 
 @dataclass(frozen=True)
 class TuneStep:
-    """The threshold sweep that picks ``pointnet-tuned``'s thresholds (``evaluate.sweep_thresholds``)."""
+    """The threshold sweep that picks ``pointnet-tuned``'s thresholds (``sweep.sweep_thresholds``)."""
 
     method: str = "pointnet-mv"
     hold: str = "joint"
@@ -341,7 +341,7 @@ def step_package(run: Run) -> dict[str, Any]:
 
 def step_tune(run: Run) -> dict[str, Any]:
     """Both thresholds at once on the tune rows -> ``weights/pointnet_tuned.json``."""
-    from ..evaluate import best_thresholds, parse_grid, sweep_figures, sweep_thresholds
+    from ..sweep import best_thresholds, parse_grid, sweep_figures, sweep_thresholds
     from ..methods import weights_folder
     from .dataset_gen import source_rows
 

@@ -62,7 +62,8 @@ def save_model(model: nn.Module, path: str | os.PathLike, meta: dict[str, Any] |
     p.parent.mkdir(parents=True, exist_ok=True)
     header = {"format": FORMAT, "kind": model_kind(model), "config": to_dict(model.conf), "meta": meta or {}}
     tmp_w, tmp_j = p.with_suffix(".safetensors.tmp"), p.with_suffix(".json.tmp")
-    save_file(state_dict(model), str(tmp_w), metadata={"format": FORMAT, "kind": header["kind"]})
+    # one metadata key: safetensors writes several in no fixed order, and equal weights should be equal bytes
+    save_file(state_dict(model), str(tmp_w), metadata={"s23dr": f"{FORMAT} {header['kind']}"})
     tmp_j.write_text(json.dumps(jsonable(header), indent=1, allow_nan=False))
     os.replace(tmp_w, p.with_suffix(".safetensors"))
     os.replace(tmp_j, p.with_suffix(".json"))

@@ -38,8 +38,10 @@ PACKAGES_OF_REPO: tuple[str, ...] = ("s23dr", "handcrafted_baseline")
 ROOTS: tuple[str, ...] = ("s23dr.bootstrap", "s23dr.gpu_check", "handcrafted_baseline.methods",
                           "s23dr.pointnet.predict")
 #: rooms only development uses: never shipped (a lazy import of one is a dev-only path)
-DEV_ONLY: tuple[str, ...] = ("s23dr.synth", "s23dr.evaluate", "s23dr.viz", "s23dr.submit", "s23dr.edge_metrics",
-                             "s23dr.pointnet.train", "s23dr.pointnet.retrain", "s23dr.pointnet.dataset_gen",
+DEV_ONLY: tuple[str, ...] = ("s23dr.synth", "s23dr.evaluate", "s23dr.sweep", "s23dr.viz", "s23dr.submit", "s23dr.edge_metrics",
+                             "s23dr.pointnet.train", "s23dr.pointnet.train_data", "s23dr.pointnet.train_device",
+                             "s23dr.pointnet.train_step", "s23dr.pointnet.train_plots", "s23dr.pointnet.train_bench",
+                             "s23dr.pointnet.retrain", "s23dr.pointnet.dataset_gen",
                              "s23dr.pointnet.patch_store", "s23dr.pointnet.losses", "handcrafted_baseline.tune",
                              "s23dr.data.__main__", "s23dr.data.download")
 #: the files of a weights folder the entry reads
