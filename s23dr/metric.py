@@ -43,6 +43,13 @@ negative indices wrapped the numpy way (below ``-len(vertices)`` raises ``IndexE
 float indices truncated; edges shorter than 1e-6 skipped; the prisms' exact vertex layout
 and non-orthonormal frame; the early exit when the two sides' bounding boxes do not overlap;
 the fallback to pairwise intersections when a union is not a volume.
+
+Why one module of about 1,000 lines: the scorer has one job, to give the official number, and
+its parts only make sense together. The prism construction is shared by both engines (the exact
+analytic one and the replay of the official mesh booleans), and ``_auto_engine`` picks between
+them per scene by the official's own quirks above. The public API is small (``hss``,
+``hss_many``, ``GTCache``, ``edge_iou``, ``corner_f1``, ``aggregate``, ``score_scenes``); the
+compiled kernel of the exact engine is its own module (``prism_union.py``).
 """
 from __future__ import annotations
 

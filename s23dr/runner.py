@@ -24,6 +24,12 @@ row into exactly one ``Result``, in input order, and never raises for a bad samp
 
 A method may expose extra per-scene numbers as a dict attribute ``last_metrics`` set by
 ``predict``; they are copied into ``Result.extras``.
+
+Why one module of about 700 lines: the loop's guarantees (one result per row, in order,
+whatever a worker does; the time guard; bounded memory) live in the interplay of its worker
+side (``_run_task``) and its parent side (``_Loop``: the pool, the slots, timeouts, a dead
+worker's rerun, the net server), which are kept in one place to be read together. Passes of a
+method over many scenes for the evaluator and the sweep are in ``passes.py``.
 """
 from __future__ import annotations
 

@@ -37,6 +37,11 @@ hip tops, gambrel knuckles, valley tops). Chimneys are in the mesh, not in the w
 
 Local frame: metres, z up, ground at z = 0, the main block centred at the origin with its
 ridge along x.
+
+Why one module of about 900 lines: it is the house grammar, the samplers of the main block,
+wings, lower parts, lean-tos, dormers, openings and the chimney over one local frame, all
+placing blocks against one another's solids; the generator's other stages (``roofs.py``: the
+wireframe from the solids; ``render.py``; ``pointcloud.py``) each have their own module.
 """
 from __future__ import annotations
 

@@ -19,6 +19,10 @@ Because every solid is convex, everything the houses need is exact and cheap:
 ``clean_wireframe`` turns the raw segments into a HoHo wireframe (vertices merged within
 1 cm, T-junctions split, duplicates and collinear same-class chains merged) and
 ``vertex_kinds`` labels its vertices.
+
+Why one module of about 700 lines: the roof solids and the wireframe read off them are one
+construction (each edge class comes from how two solids' faces meet), and ``clean_wireframe``
+must see every segment that construction made.
 """
 from __future__ import annotations
 
