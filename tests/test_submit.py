@@ -230,3 +230,27 @@ def test_push_round_trips_through_the_hub(with_wheels, data, tmp_path):
     assert back == sent
     rep = check(got, str(data["2026"]), CheckConfig(variant="2026", limit=2, workdir=tmp_path / "w"))
     assert rep.ok, rep.text()
+
+
+def test_members_given_at_build_reach_script_py_in_the_competition(tmp_path):
+    """Test shards whose names need ``--members`` (copied as they are, public and private): the
+    repo built without the value cannot read them, which the rehearsal shows; built with
+    ``--members`` the value travels in ``weights/entry.json`` and the entry reads every sample."""
+    from test_layouts import write_tar
+    from test_template2024 import foreign, row
+
+    comp = tmp_path / "comp"
+    write_tar(comp / "data" / "public" / "test-public-00000.tar", [(row("2025")["order_id"], foreign(row("2025")))])
+    write_tar(comp / "data" / "private" / "test-private-00000.tar", [(row("2026")["order_id"], foreign(row("2026")))])
+    spec = "dmap=depth:cm,intr=K"
+    plain, mapped = tmp_path / "plain", tmp_path / "mapped"
+    assert submit("build", "--out", str(plain)).returncode == 0
+    assert submit("build", "--out", str(mapped), "--members", spec).returncode == 0
+    assert json.loads((mapped / "weights" / "entry.json").read_text())["members"] == spec
+    bad = submit("check", str(plain), "--data", str(comp), "--members", spec)
+    assert bad.returncode == 1 and "does not carry it" in bad.stdout
+    run_log = Path(bad.stdout.split("(log ", 1)[1].split(")", 1)[0])  # kept: the check failed
+    assert "FIRST SAMPLE UNREADABLE" in run_log.read_text()
+    good = submit("check", str(mapped), "--data", str(comp), "--members", spec)
+    assert good.returncode == 0, good.stdout[-3000:] + good.stderr[-2000:]
+    assert "(its own files, copied)" in good.stdout and "2 rows" in good.stdout

@@ -68,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--data", required=True, help="samples to lay out as /tmp/data (any source s23dr reads; "
                                                  "with GT, the report scores them)")
     c.add_argument("--split", help="split of --data")
+    from ..data import add_members_arg
+
+    add_members_arg(c)  # how --data is read here; the repo's own entry.json says how script.py reads it
     c.add_argument("--limit", type=int, help="use only the first N samples")
     c.add_argument("--variant", choices=("2025", "2026"), default="2025",
                    help="the competition's params.json: 2025 writes submission.parquet, 2026 submission.json")

@@ -199,6 +199,11 @@ def check(folder: str | os.PathLike, src: str, cfg: CheckConfig = CheckConfig())
     (model / "params.json").write_text(json.dumps(params, indent=1))
     laid = lay_out(src, cfg.split, cfg.limit, cfg.private_fraction, data)
     n_pub = laid.parts.count("public")
+    spec = os.environ.get("S23DR_MEMBERS")
+    entry = json.loads((model / "weights" / "entry.json").read_text()) if (model / "weights" / "entry.json").is_file() else {}
+    if laid.copied and spec and entry.get("members") != spec:
+        rep.say(f"note: SRC is read here with --members '{spec}', but the repo's weights/entry.json does not carry it, "
+                f"so script.py reads the copied files without it (build the repo with --members '{spec}')")
     rep.say(f"submission repo {folder} -> {model} (output_path), variant {cfg.variant}, time limit {cfg.time_limit:.0f} s")
     rep.say(f"data {src} -> {data}: {n_pub} public + {len(laid.order_ids) - n_pub} private samples"
             + (" (its own files, copied)" if laid.copied else " (s23dr layout, GT removed)")
