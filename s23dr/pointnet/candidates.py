@@ -48,6 +48,7 @@ from scipy.spatial import cKDTree
 
 from ..colors import GESTALT, VERTEX_CLASSES
 from ..sample import Scene, View
+from .lines import LineEndConfig, line_end_blobs
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +73,14 @@ class CandidateConfig:
     lift_radius: float = 1.0  # m: lifted blobs this close (transitively) form one group
     lift_min_views: int = 2  # a group needs blobs from this many views
     lift_clearance: float = 1.0  # m: groups this close to a regular candidate are dropped
+    #: line ends (lines.py, not in the paper): junctions of Gestalt edge strokes away from the dots
+    #: are blobs of one more class, ``line_end`` (the last column of ``class_votes``); None = off
+    line_ends: LineEndConfig | None = None
+
+    @property
+    def n_classes(self) -> int:
+        """Columns of ``Candidates.class_votes``: the vertex classes (and ``line_end``)."""
+        return len(self.vertex_classes) + int(self.line_ends is not None)
 
 
 #: the configuration the pipeline and the training data use: the paper's plus the depth fallback
@@ -330,8 +339,12 @@ def view_clusters(view: View, xyz: np.ndarray, cfg: CandidateConfig, view_index:
     out_c: list[int] = []
     cap = int(cfg.max_dilation_iters)
     scale = depth_scale(view, xyz) if lifted is not None else 1.0
-    for ci, name in enumerate(cfg.vertex_classes):
-        lab, stats, cents = colour_blobs(view.gestalt, GESTALT[name])
+    sources = [(ci, name) for ci, name in enumerate(cfg.vertex_classes)]
+    if cfg.line_ends is not None:
+        sources.append((len(cfg.vertex_classes), None))
+    for ci, name in sources:
+        lab, stats, cents = (colour_blobs(view.gestalt, GESTALT[name]) if name is not None
+                             else line_end_blobs(view, cfg.line_ends))
         n = len(stats)
         if n <= 1:
             continue
@@ -500,7 +513,7 @@ def merge_clusters(xyz: np.ndarray, clusters: Clusters, overlap: float, n_classe
 def find_candidates(scene: Scene, cfg: CandidateConfig = CandidateConfig()) -> Candidates:
     """Stage 1: per-view Gestalt clusters -> 0.5 m regrouping -> overlap merging (-> depth fallback)."""
     xyz = scene.points.xyz
-    n_classes = len(cfg.vertex_classes)
+    n_classes = cfg.n_classes
     lifted: list[Lifted] | None = [] if cfg.depth_fallback else None
     clusters = scene_clusters(scene, cfg, lifted)
     cands = Candidates.empty(n_classes)

@@ -48,7 +48,7 @@ class VertexNetConfig:
 
 
 #: edge patch feature sets (patches.edge_patches) -> channels per point
-EDGE_FEATURES: dict[str, int] = {"xyz_rgb": 6, "xyz_rgb_gestalt": 10}
+EDGE_FEATURES: dict[str, int] = {"xyz_rgb": 6, "xyz_rgb_gestalt": 10, "xyz_rgb_gestalt_source": 11}
 
 
 @dataclass(frozen=True)

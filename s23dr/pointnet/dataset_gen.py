@@ -68,9 +68,11 @@ from ..sample import Scene, SceneError
 from .candidates import RECOMMENDED, CandidateConfig, Candidates, find_candidates
 from .config import EDGE_FEATURES
 from .pairs import PairConfig, balanced_indices, match_vertices, pair_labels, proposal_recall, propose_pairs
-from .patches import (VERTEX_CHANNELS, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches,
+from .patches import (EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches,
                       vertex_targets)
+from .fusion import FusionConfig
 from .multiview import MultiViewConfig
+from .stage1 import stage_scene
 from .merge import merge_vertices
 from .predict import PipelineConfig, PointNetPipeline
 
@@ -98,6 +100,8 @@ class GenConfig:
     add_missed: bool = False
     seed: int = 0
     candidates: CandidateConfig = RECOMMENDED  # the paper's Stage 1 plus the depth fallback
+    #: Stage 1 and the patches over the cloud fused with aligned depth (fusion.py); None = COLMAP alone
+    fusion: FusionConfig | None = None
     vertex_patch: VertexPatchConfig = field(default_factory=VertexPatchConfig)
     edge_patch: EdgePatchConfig = field(default_factory=EdgePatchConfig)
     pairs: PairConfig = field(default_factory=PairConfig)
@@ -148,12 +152,14 @@ def training_vertices(ctx: SceneContext, cands: Candidates, cfg: GenConfig, rng:
 def scene_patches(scene: Scene, kinds: tuple[str, ...], cfg: GenConfig, rng: np.random.Generator
                   ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, float]]:
     """Patch arrays per kind and statistics of one GT-bearing scene."""
+    scene = stage_scene(scene, cfg.fusion)
     ctx = SceneContext(scene)
     cands = find_candidates(scene, cfg.candidates)
     gt = scene.gt
     out: dict[str, dict[str, np.ndarray]] = {}
     stats: dict[str, float] = {"n_candidates": len(cands), "n_gt_vertices": len(gt.vertices),
-                               "n_gt_edges": len(gt.edges), "n_from_depth": int(cands.from_depth.sum())}
+                               "n_gt_edges": len(gt.edges), "n_from_depth": int(cands.from_depth.sum()),
+                               "n_fused_points": int(scene.extras.get("point_source", np.zeros(0)).sum())}
     if len(cands):
         d = np.linalg.norm(cands.centers[:, None] - gt.vertices[None], axis=2) if len(gt.vertices) else None
         if d is not None:
@@ -321,7 +327,7 @@ def process_shard(shard: InputShard, kinds: tuple[str, ...], out: Path, cfg: Gen
             acc[k].append(arrays[k])
     for k, p in paths.items():
         p.parent.mkdir(parents=True, exist_ok=True)
-        tensors = _concat(acc[k], k, cfg.n_points, VERTEX_CHANNELS if k == "vertex" else cfg.edge_patch.channels)
+        tensors = _concat(acc[k], k, cfg.n_points, cfg.vertex_patch.channels if k == "vertex" else cfg.edge_patch.channels)
         tmp = p.with_name(p.name + ".part")
         save_file(tensors, str(tmp), metadata={"source": shard.name, "kind": k})
         info = {"shard": shard.name, "kind": k, "n_patches": len(tensors["points"]), "scenes": scene_stats}
@@ -406,7 +412,7 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, float]:
     if not scenes:
         return {}
     out: dict[str, float] = {"scenes": len(scenes)}
-    for key in ("n_candidates", "n_from_depth", "n_vertex_pos", "n_proposals", "n_all_pairs", "n_edge_pos",
+    for key in ("n_candidates", "n_from_depth", "n_fused_points", "n_vertex_pos", "n_proposals", "n_all_pairs", "n_edge_pos",
                 "n_edge_patches"):
         vals = [s[key] for s in scenes if key in s]
         if vals:

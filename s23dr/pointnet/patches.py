@@ -17,13 +17,16 @@ view are voted on by every view they project into.
 Vertex patch (11 channels): the points in a 4 x 4 x 4 m axis-aligned cube around the
 candidate (L-inf ball of the patch-frame KD-tree) -> xyz relative to the centre (3), RGB in
 [-1, 1] (3), ADE house flag 0/1 (1), Gestalt class colour in [-1, 1] (3; zeros when no view
-labelled the point), candidate flag 0/1 (1: the point is a member of the candidate).
+labelled the point), candidate flag 0/1 (1: the point is a member of the candidate); with
+``VertexPatchConfig.source_flag`` (not in the paper) a 12th, the point-source flag 0/1 (1: a
+depth point fused into the cloud, ``fusion.py``).
 
 Edge patch: the points within 1 m of the segment, extended 1 m past both ends. Channels
 (``EdgePatchConfig.features``): ``"xyz_rgb"`` (the paper's 6) -> xyz relative to the segment
 midpoint (3), RGB in [-1, 1] (3); ``"xyz_rgb_gestalt"`` (10, not in the paper) adds the
 vertex patch's per-point labels, ADE house flag (1) and Gestalt class colour (3), so the net
-sees whether the points along the segment were labelled ridge, eave, hip... ``EdgePatchConfig.frame``:
+sees whether the points along the segment were labelled ridge, eave, hip...;
+``"xyz_rgb_gestalt_source"`` (11) adds the point-source flag too. ``EdgePatchConfig.frame``:
 ``"yaw"`` (default) turns the up=+z frame about ``z`` so the segment's horizontal direction is
 ``+x`` (the segment then lies in the xz-plane) and the remaining half turn puts the centroid
 of the patch's points on ``+y`` (the house side of an eave, say). Heading carries no
@@ -53,7 +56,7 @@ log = logging.getLogger(__name__)
 
 GESTALT_NAMES: tuple[str, ...] = tuple(GESTALT)
 GESTALT_RGB: np.ndarray = np.array([GESTALT[n] for n in GESTALT_NAMES], dtype=np.float32)
-VERTEX_CHANNELS = 11
+VERTEX_CHANNELS = 11  # the paper's; 12 with the point-source flag
 
 
 # --------------------------------------------------------------------------- frame
@@ -103,6 +106,13 @@ class SceneContext:
         self.xyz = np.asarray(scene.points.xyz, dtype=np.float64)
         self.xyz_f = self.xyz @ self.R.T
         self.cache: dict = {}  # other per-scene products (e.g. pairs.py's dilated edge masks)
+
+    @cached_property
+    def source(self) -> np.ndarray:
+        """(N,) float32 point-source flag: 1 for depth points fused into the cloud (``fusion.py``), else 0."""
+        from .fusion import point_source
+
+        return point_source(self.scene).astype(np.float32)
 
     def to_frame(self, xyz: np.ndarray) -> np.ndarray:
         """World points (..., 3) -> patch-frame points."""
@@ -176,6 +186,13 @@ class VertexPatchConfig:
     #: 1.0 m (not in the paper): twice the metric's 0.5 m, so candidates the offset head can
     #: still bring within 0.5 m count as positives, and well inside the +-2 m patch.
     positive_radius: float = 1.0
+    #: a 12th channel, the point-source flag (1: a fused depth point; not in the paper)
+    source_flag: bool = False
+
+    @property
+    def channels(self) -> int:
+        """Channels per point of these patches."""
+        return VERTEX_CHANNELS + int(self.source_flag)
 
 
 @dataclass(frozen=True)
@@ -236,14 +253,16 @@ def vertex_patches(ctx: SceneContext, centers: np.ndarray, members: list[np.ndar
     centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     k = len(centers)
     if k == 0 or len(ctx.xyz) == 0:
-        return Patches(np.zeros((k, n, VERTEX_CHANNELS), np.float32), np.zeros(k, np.int64))
+        return Patches(np.zeros((k, n, cfg.channels), np.float32), np.zeros(k, np.int64))
     c_f = ctx.to_frame(centers)
     rows = ctx.tree.query_ball_point(c_f, r=cfg.size / 2, p=np.inf, return_sorted=True)
     idx, n_valid = _gather([np.asarray(r, dtype=np.int64) for r in rows], n, rng)
     feats = ctx.point_features
     safe = np.maximum(idx, 0)
-    out = np.zeros((k, n, VERTEX_CHANNELS), dtype=np.float32)
+    out = np.zeros((k, n, cfg.channels), dtype=np.float32)
     out[..., :10] = feats[safe]
+    if cfg.source_flag:
+        out[..., VERTEX_CHANNELS] = ctx.source[safe]
     out[..., :3] -= c_f[:, None, :].astype(np.float32)
     if members is not None:
         flat = np.concatenate([np.asarray(m, dtype=np.int64) for m in members]) if k else np.zeros(0, np.int64)
@@ -348,8 +367,10 @@ def edge_patches(ctx: SceneContext, a: np.ndarray, b: np.ndarray, cfg: EdgePatch
     elif cfg.frame != "up":
         raise ValueError(f"unknown edge patch frame {cfg.frame!r}")
     parts = [rel, ctx.rgb[safe]]
-    if cfg.features == "xyz_rgb_gestalt":
+    if cfg.features in ("xyz_rgb_gestalt", "xyz_rgb_gestalt_source"):
         parts.append(ctx.point_features[safe, 6:10])  # house flag, Gestalt colour
+    if cfg.features == "xyz_rgb_gestalt_source":
+        parts.append(ctx.source[safe][..., None])  # point-source flag
     out = np.concatenate(parts, axis=2)
     out[idx < 0] = 0.0
     return Patches(out.astype(np.float32), n_valid)

@@ -54,11 +54,13 @@ from ..methods import register
 from ..sample import Scene, Wireframe
 from . import net_server
 from .candidates import RECOMMENDED, CandidateConfig, Candidates, concat_candidates, find_candidates
+from .fusion import FusionConfig, unfused
 from .forward import ChannelsLast, run_patches, torch_threads  # noqa: F401 (ChannelsLast, torch_threads: re-exported)
 from .merge import merge_vertices
 from .multiview import MultiViewConfig, dot_candidates, triangulate
 from .pairs import PairConfig, Proposals, collinear_redundant, propose_pairs
-from .patches import EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches
+from .patches import VERTEX_CHANNELS, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches
+from .stage1 import stage_scene
 
 if TYPE_CHECKING:  # torch is imported on first use only
     import torch
@@ -106,6 +108,9 @@ class PipelineConfig:
     device: str | None = None  # None: cuda when available
     seed: int = 0
     candidates: CandidateConfig = RECOMMENDED  # the paper's Stage 1 plus the depth fallback
+    #: depth fused and aligned into the cloud's holes (fusion.py, not in the paper): Stage 1 and
+    #: both nets' patches then read the fused cloud; None = the COLMAP cloud alone
+    fusion: FusionConfig | None = None
     vertex_patch: VertexPatchConfig = field(default_factory=VertexPatchConfig)
     edge_patch: EdgePatchConfig = field(default_factory=EdgePatchConfig)
     pairs: PairConfig = field(default_factory=PairConfig)
@@ -195,7 +200,8 @@ class PointNetPipeline:
         if not cfg.use_vertex_classifier or len(cands) == 0:
             return cands.centers.copy(), np.ones(len(cands))
         net = self.vertex_net
-        patches = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))], cfg.vertex_patch,
+        patch_cfg = replace(cfg.vertex_patch, source_flag=net.conf.in_channels > VERTEX_CHANNELS)  # as trained
+        patches = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))], patch_cfg,
                                  rng, n_points=net.conf.n_points)
         offset, logit = self.vertex_outputs(net, patches)
         xyz = cands.centers.copy()
@@ -256,6 +262,7 @@ class PointNetPipeline:
     def score(self, scene: Scene) -> "ScoredScene":
         """Everything that does not depend on the thresholds: candidates and their VertexNet outputs."""
         t0 = time.perf_counter()
+        scene = stage_scene(scene, self.cfg.fusion)  # the fused cloud, with fusion on
         ctx = SceneContext(scene)
         cands = find_candidates(scene, self.cfg.candidates)
         mv = self.cfg.multiview
@@ -309,7 +316,7 @@ class PointNetPipeline:
                 from ..methods import get_method
 
                 self._fallback = get_method(self.cfg.fallback)
-            scored.fallback = self._fallback.predict(scored.ctx.scene)
+            scored.fallback = self._fallback.predict(unfused(scored.ctx.scene))
         return scored.fallback
 
     def predict(self, scene: Scene) -> Wireframe:
@@ -385,6 +392,34 @@ SPARSE_FALLBACK = "baseline-tuned"
 def _tuned() -> PointNetPipeline:
     return pipeline("pointnet-tuned", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW, **load_thresholds(),
                     fallback=SPARSE_FALLBACK)
+
+
+#: the Stage-1 route of the ``pointnet-fused*`` methods (issue 19): the shipped Stage 1 and line ends
+#: over the cloud fused with aligned depth (stage1.ROUTES, docs/RESULTS.md §8); their nets read the point-source flag
+FUSED_ROUTE = "fused-lines"
+
+
+def _fused(name: str, **overrides) -> PointNetPipeline:
+    from .stage1 import ROUTES
+
+    route = ROUTES[FUSED_ROUTE]
+    return pipeline(name, candidates=route.candidates, fusion=route.fusion, **overrides)
+
+
+@register("pointnet-fused")
+def _fused_plain() -> PointNetPipeline:
+    return _fused("pointnet-fused")
+
+
+@register("pointnet-fused-mv")
+def _fused_mv() -> PointNetPipeline:
+    return _fused("pointnet-fused-mv", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW)
+
+
+@register("pointnet-fused-tuned")
+def _fused_tuned() -> PointNetPipeline:
+    return _fused("pointnet-fused-tuned", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW, **load_thresholds(),
+                  fallback=SPARSE_FALLBACK)
 
 
 @register("pointnet-noclass")

@@ -118,9 +118,21 @@ class Recipe:
     edge_train: TrainStep = TrainStep(edge_features="xyz_rgb_gestalt")
     tune: TuneStep = TuneStep()
     entry_method: str = "pointnet-tuned"
+    #: the Stage-1 route of both patch steps (a key of ``stage1.ROUTES``; issue 19)
+    stage1: str = "shipped"
+    #: the point-source flag as a VertexNet channel (the EdgeNet's: ``edge_features`` ``..._source``)
+    source_flag: bool = False
 
 
-RECIPES: dict[str, Recipe] = {"shipped": Recipe()}
+RECIPES: dict[str, Recipe] = {
+    "shipped": Recipe(),
+    # Stage 1 (with line ends) and both nets' patches over the cloud fused with aligned depth, the point-source flag
+    # as a feature of both nets (issue 19, docs/RESULTS.md §8)
+    "fused": Recipe(name="fused", stage1="fused-lines", source_flag=True,
+                    edge_patches=EdgePatchStep(edge_features="xyz_rgb_gestalt_source"),
+                    edge_train=TrainStep(edge_features="xyz_rgb_gestalt_source"),
+                    tune=TuneStep(method="pointnet-fused-mv"), entry_method="pointnet-fused-tuned"),
+}
 
 
 @dataclass(frozen=True)
@@ -203,12 +215,17 @@ def _patch_points(run: Run, kind: str) -> int:
 def _gen_config(run: Run, kind: str):
     from .dataset_gen import GenConfig
     from .multiview import MultiViewConfig
-    from .patches import EdgePatchConfig
+    from .patches import EdgePatchConfig, VertexPatchConfig
+    from .stage1 import ROUTES
 
-    step = getattr(run.settings.recipe, f"{kind}_patches")
+    recipe = run.settings.recipe
+    step = getattr(recipe, f"{kind}_patches")
+    route = ROUTES[recipe.stage1]
+    common = {"candidates": route.candidates, "fusion": route.fusion,
+              "vertex_patch": VertexPatchConfig(source_flag=recipe.source_flag)}
     if kind == "vertex":
-        return GenConfig(n_points=_patch_points(run, kind), seed=step.seed)
-    return GenConfig(n_points=_patch_points(run, kind), edge_vertices=step.edge_vertices,
+        return GenConfig(n_points=_patch_points(run, kind), seed=step.seed, **common)
+    return GenConfig(n_points=_patch_points(run, kind), edge_vertices=step.edge_vertices, **common,
                      vertex_weights=str(run.out / "vertex" / "vertex"), vertex_threshold=step.vertex_threshold,
                      tta_rotations=step.tta_rotations, multiview=MultiViewConfig() if step.multiview else None,
                      label_radius=step.label_radius, seed=step.seed,
@@ -245,6 +262,10 @@ def _train(run: Run, kind: str) -> dict[str, Any]:
     step: TrainStep = getattr(run.settings.recipe, f"{kind}_train")
     out = run.out / kind
     model_overrides = {}
+    if kind == "vertex" and run.settings.recipe.source_flag:
+        from .patches import VERTEX_CHANNELS
+
+        model_overrides = {"in_channels": VERTEX_CHANNELS + 1}
     if step.edge_features:
         model_overrides = {"features": step.edge_features, "in_channels": EDGE_FEATURES[step.edge_features]}
     resume = (out / "checkpoints" / "last.json").exists()
@@ -347,8 +368,11 @@ class Step:
 
 
 def _src(s: Settings) -> dict[str, Any]:
-    return {"data": s.sources.data, "split": s.sources.split, "limit": s.sources.limit, "config": s.recipe.config,
-            "patch_points": s.recipe.patch_points}
+    out = {"data": s.sources.data, "split": s.sources.split, "limit": s.sources.limit, "config": s.recipe.config,
+           "patch_points": s.recipe.patch_points}
+    if s.recipe.stage1 != Recipe.stage1 or s.recipe.source_flag:  # (so that earlier runs' markers still match)
+        out.update(stage1=s.recipe.stage1, source_flag=s.recipe.source_flag)
+    return out
 
 
 STEPS: tuple[Step, ...] = (
