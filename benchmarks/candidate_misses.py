@@ -2,8 +2,9 @@
 
     python benchmarks/candidate_misses.py --data data/tune25 --data data/tune26 --scenes 15
 
-A GT vertex is *missed* when no Stage-1 candidate (``RECOMMENDED``: the paper's clusters
-plus the depth fallback) lies within ``--radius`` of it. For the missed ones the script
+A GT vertex is *missed* when no Stage-1 candidate (``--route``, a key of ``stage1.ROUTES``;
+default ``shipped``: the paper's clusters plus the depth fallback) lies within ``--radius`` of
+it. COLMAP points are the cloud's own, not fused depth points. For the missed ones the script
 prints how many COLMAP points lie within 0.5 m (clusters need points), in how many views a
 Gestalt vertex dot lies within ``--gate-px`` (at 1024 px width) of the vertex's projection
 (triangulation needs two), and, per vertex, how far the blob centres lifted with each view's
@@ -24,7 +25,8 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from s23dr.data import iter_rows  # noqa: E402
-from s23dr.pointnet.candidates import RECOMMENDED, Lifted, find_candidates, scene_clusters  # noqa: E402
+from s23dr.pointnet.candidates import RECOMMENDED, Lifted, scene_clusters  # noqa: E402
+from s23dr.pointnet.stage1 import ROUTES, run_stage1  # noqa: E402
 from s23dr.pointnet.multiview import MultiViewConfig, scene_dots  # noqa: E402
 from s23dr.sample import Scene  # noqa: E402
 
@@ -67,6 +69,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=15, help="first N scenes of each --data")
     ap.add_argument("--radius", type=float, default=1.0, help="m: a GT vertex with no candidate this close is missed")
     ap.add_argument("--gate-px", type=float, default=16.0, help="px at 1024 width: a dot this close sees the vertex")
+    ap.add_argument("--route", default="shipped", choices=sorted(ROUTES), help="the Stage-1 route")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     counts: Counter[str] = Counter()
@@ -75,7 +78,7 @@ def main() -> None:
     for row in chain.from_iterable(islice(iter_rows(src), args.scenes) for src in args.data):
         scene = Scene.from_row(row)
         gv = scene.gt.vertices
-        cands = find_candidates(scene, RECOMMENDED)
+        _, cands = run_stage1(scene, ROUTES[args.route])
         miss = (cKDTree(cands.centers).query(gv)[0] > args.radius) if len(cands) else np.ones(len(gv), bool)
         near = (cKDTree(scene.points.xyz).query(gv)[0] <= 0.5) if len(scene.points) else np.zeros(len(gv), bool)
         n_dots = dot_views(scene, gv, args.gate_px)

@@ -1,8 +1,10 @@
 """Upper bounds of the 3D pipeline's HSS: what perfect Stage-2/3 decisions would score on the same scenes.
 
     python benchmarks/oracle_bounds.py --data data/val25 --scenes 100
+    python benchmarks/oracle_bounds.py --data data/val25 --method pointnet-fused-tuned --weights runs/fused/weights
 
-Per scene the shipped entry (``pointnet-tuned`` without its sparse-scene fallback) is run
+Per scene the shipped entry (``--method``, default ``pointnet-tuned``, without its sparse-scene
+fallback; ``--weights``: another weights folder) is run
 once, and its intermediate results are re-assembled with GT-labelled decisions:
 
 - *oracle edges among proposals*: the entry's vertices, and every proposed pair whose two
@@ -32,7 +34,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from s23dr.data import iter_rows  # noqa: E402
-from s23dr.methods import get_method  # noqa: E402
+from s23dr.methods import get_method, use_weights  # noqa: E402
 from s23dr.metric import hss  # noqa: E402
 from s23dr.sample import Scene, Wireframe  # noqa: E402
 
@@ -77,9 +79,13 @@ def main() -> None:
     ap.add_argument("--data", required=True, help="a source with GT")
     ap.add_argument("--scenes", type=int, default=100, help="first N scenes")
     ap.add_argument("--radius", type=float, default=0.5, help="m: a vertex this close to a GT vertex is it")
+    ap.add_argument("--method", default="pointnet-tuned", help="the entry's method (a pointnet pipeline)")
+    ap.add_argument("--weights", help="weights folder (default: weights/)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    entry = get_method("pointnet-tuned")
+    if args.weights:
+        use_weights(args.weights)
+    entry = get_method(args.method)
     entry.cfg = replace(entry.cfg, fallback=None)
     baseline = get_method("baseline")
     names = ("baseline", "entry (no fallback)", "oracle edges among proposals", "oracle edges, all pairs",

@@ -43,43 +43,61 @@ class LineEndConfig:
     min_strokes: int = 1  # 1: every stroke end (recall 0.863 against 0.845 for 2 on 20 tune scenes)
     dot_clearance_px: float = 16.0
     blob_px: int = 4
+    work_width: int = 512  # px: the class image is subsampled to at most about this width first
 
 
 def stroke_ends(view: View, cfg: LineEndConfig = LineEndConfig()) -> np.ndarray:
-    """(E, 2) pixel positions (x, y) of the ends of the view's edge strokes (two per stroke)."""
-    from .candidates import colour_mask
+    """(E, 2) pixel positions (x, y) of the ends of the view's edge strokes (two per stroke).
+
+    Computed on the class image subsampled to at most ``work_width`` pixels across (strokes are
+    several pixels wide), vectorised over the strokes of a class: the principal axis of each
+    stroke from its pixels' second moments, the ends from the extreme projections on it.
+    """
+    from .candidates import _COLOUR_INDEX, gestalt_classes
 
     w = view.colmap.width
-    k = w / 1024.0
+    f = max(1, int(round(w / cfg.work_width)))
+    cls = gestalt_classes(view.gestalt)[::f, ::f]
+    k = w / 1024.0 / f  # pixel sizes at 1024 px -> pixels of the subsampled image
     ends: list[np.ndarray] = []
     for name in cfg.classes:
-        mask = colour_mask(view.gestalt, GESTALT[name])
+        idx = _COLOUR_INDEX.get(tuple(GESTALT[name]))
+        if idx is None:
+            continue
+        mask = cv2.compare(cls, idx, cv2.CMP_EQ)
         bx, by, bw, bh = cv2.boundingRect(mask)
         if bw == 0 or bh == 0:
             continue
         n, lab, stats, _ = cv2.connectedComponentsWithStats(mask[by:by + bh, bx:bx + bw], connectivity=8,
                                                             ltype=cv2.CV_32S)
-        big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= cfg.min_stroke_px * k * k)
-        big = big[big > 0]
-        if not len(big):
+        big = stats[:, cv2.CC_STAT_AREA] >= cfg.min_stroke_px * k * k
+        big[0] = False
+        if not big.any():
             continue
-        ys, xs = np.nonzero(lab)
+        ys, xs = np.nonzero(big[lab])
         comp = lab[ys, xs]
-        sel = np.isin(comp, big)
-        ys, xs, comp = ys[sel], xs[sel], comp[sel]
-        order = np.argsort(comp, kind="stable")
-        ys, xs, comp = ys[order], xs[order], comp[order]
-        bounds = np.searchsorted(comp, np.r_[big, big[-1] + 1])
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            p = np.column_stack([xs[a:b] + bx, ys[a:b] + by]).astype(np.float64) + 0.5  # pixel centres
-            c = p.mean(axis=0)
-            q = p - c
-            _, _, vt = np.linalg.svd(q.T @ q)
-            s = q @ vt[0]
-            band = cfg.end_band_px * k
-            ends.append(p[s <= s.min() + band].mean(axis=0))
-            ends.append(p[s >= s.max() - band].mean(axis=0))
-    return np.array(ends) if ends else np.zeros((0, 2))
+        x = xs.astype(np.float64) + bx + 0.5
+        y = ys.astype(np.float64) + by + 0.5
+        cnt = np.bincount(comp, minlength=n).astype(np.float64)
+        c = np.maximum(cnt, 1)
+        mx, my = np.bincount(comp, x, n) / c, np.bincount(comp, y, n) / c
+        dx, dy = x - mx[comp], y - my[comp]
+        sxx, syy, sxy = np.bincount(comp, dx * dx, n), np.bincount(comp, dy * dy, n), np.bincount(comp, dx * dy, n)
+        theta = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # principal axis of each stroke
+        s = dx * np.cos(theta)[comp] + dy * np.sin(theta)[comp]
+        lo = np.full(n, np.inf)
+        hi = np.full(n, -np.inf)
+        np.minimum.at(lo, comp, s)
+        np.maximum.at(hi, comp, s)
+        band = cfg.end_band_px * k
+        for sel in (s <= lo[comp] + band, s >= hi[comp] - band):
+            m = np.bincount(comp[sel], minlength=n).astype(np.float64)
+            ex = np.bincount(comp[sel], x[sel], n) / np.maximum(m, 1)
+            ey = np.bincount(comp[sel], y[sel], n) / np.maximum(m, 1)
+            ends.append(np.column_stack([ex, ey])[big])
+    if not ends:
+        return np.zeros((0, 2))
+    return np.concatenate(ends) * f  # back to full-size pixel coordinates
 
 
 def junctions(view: View, cfg: LineEndConfig = LineEndConfig()) -> np.ndarray:

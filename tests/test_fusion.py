@@ -1,0 +1,168 @@
+"""Issue 19's Stage-1 routes: depth aligned and fused into the cloud's holes, stroke ends as blobs,
+the point-source flag in both nets' patches, and the routes' recall on synthetic scenes."""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from rowfactory import tiny_row
+from s23dr.colors import GESTALT
+from s23dr.geometry import Camera
+from s23dr.methods import get_method
+from s23dr.pointnet.candidates import find_candidates
+from s23dr.pointnet.fusion import DEPTH, FusionConfig, fit_depth, fuse, point_source, unfused
+from s23dr.pointnet.lines import LineEndConfig, junctions, line_end_blobs, stroke_ends
+from s23dr.pointnet.patches import (VERTEX_CHANNELS, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches,
+                                    vertex_patches)
+from s23dr.pointnet.stage1 import ROUTES, run_stage1
+from s23dr.sample import Points, Scene, View
+
+
+@functools.lru_cache(maxsize=None)
+def tiny_scene(variant: str = "2025") -> Scene:
+    return Scene.from_row(tiny_row(variant, n_views=4, size=(160, 120), n_points=1500))
+
+
+def _surface(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return 10.0 + 0.02 * u + 0.01 * v + 2.0 * np.sin(u / 30.0)
+
+
+def _plane_view(scale: float, shift: float, n: int = 400, outliers: float = 0.0, seed: int = 0
+                ) -> tuple[View, np.ndarray]:
+    """A camera at the origin over a wavy surface; the depth map is ``(z - shift) / scale`` of the true depth."""
+    rng = np.random.default_rng(seed)
+    w, h = 200, 150
+    K = np.array([[150.0, 0, w / 2], [0, 150.0, h / 2], [0, 0, 1]])
+    cam = Camera(K, np.eye(3), np.zeros(3), w, h)
+    v, u = np.mgrid[0:h, 0:w] + 0.5
+    z_true = _surface(u, v)
+    depth = ((z_true - shift) / scale).astype(np.float32)
+    px = np.column_stack([rng.integers(0, w, n), rng.integers(0, h, n)]) + 0.5
+    z = z_true[px[:, 1].astype(int), px[:, 0].astype(int)].copy()
+    bad = rng.random(n) < outliers
+    z[bad] *= rng.uniform(0.5, 1.5, bad.sum())
+    xyz = cam.unproject(px, z)
+    g = np.zeros((h, w, 3), np.uint8)
+    g[:] = GESTALT["roof"]
+    return View("v", g, g.copy(), depth, cam, None, np.arange(n)), xyz
+
+
+@pytest.mark.parametrize("fit", ["scale_shift", "plane"])
+def test_fit_recovers_scale_and_shift_despite_outliers(fit):
+    view, xyz = _plane_view(scale=1.12, shift=-0.6, outliers=0.2)
+    f = fit_depth(view, xyz, FusionConfig(fit=fit))
+    assert f is not None
+    assert f.scale == pytest.approx(1.12, abs=0.01) and f.shift == pytest.approx(-0.6, abs=0.1)
+    assert f.residual < 0.05
+
+
+def test_scale_only_fit_is_the_median_ratio_and_too_few_points_fit_nothing():
+    view, xyz = _plane_view(scale=0.9, shift=0.0)
+    assert fit_depth(view, xyz, FusionConfig(fit="scale")).scale == pytest.approx(0.9, abs=1e-3)
+    view, xyz = _plane_view(scale=0.9, shift=0.0, n=10)
+    assert fit_depth(view, xyz, FusionConfig(min_fit_points=20)) is None
+    with pytest.raises(ValueError, match="unknown depth fit"):
+        FusionConfig(fit="cubic")
+
+
+def test_fused_points_lie_on_the_surface_and_only_in_holes():
+    view, xyz = _plane_view(scale=1.1, shift=0.3, n=4000)
+    keep = xyz[:, 0] < 0  # a hole: no COLMAP point on the right half of the picture
+    idx = np.flatnonzero(keep)
+    view = View("v", view.gestalt, view.ade, view.depth, view.colmap, None, np.arange(len(idx)))
+    n = len(idx)
+    pts = Points(xyz[idx], np.zeros((n, 3), np.uint8), np.arange(n), np.full(n, 2))
+    scene = Scene("s", [view], pts, np.array([0.0, -1.0, 0.0]), "2025")
+    fused = fuse(scene, FusionConfig(hole_radius=0.5))
+    src = point_source(fused)
+    assert len(src) == len(fused.points) and (src[:n] == 0).all() and (src[n:] == DEPTH).all()
+    added = fused.points.xyz[n:]
+    assert len(added) > 50
+    assert np.percentile(added[:, 0], 5) > -0.6  # on the hole's side (within the hole radius of it)
+    z_true = _surface(150 * added[:, 0] / added[:, 2] + 100, 150 * added[:, 1] / added[:, 2] + 75)
+    assert np.median(np.abs(added[:, 2] - z_true)) < 0.05  # aligned: on the true surface
+    assert set(np.arange(n, len(src))) <= set(fused.views[0].point_idx.tolist())  # the view observes them
+    assert unfused(fused) is scene and fuse(fused) is fused
+    assert (fused.points.track_len[n:] == 0).all() and (fused.points.ids[n:] == -1).all()
+
+
+def test_point_source_flag_in_both_patches():
+    scene = fuse(tiny_scene("2025"))
+    src = point_source(scene)
+    assert src.any() and not src.all()
+    ctx = SceneContext(scene)
+    cands = find_candidates(scene)
+    p = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))],
+                       VertexPatchConfig(n_points=64, source_flag=True))
+    assert p.points.shape[2] == VERTEX_CHANNELS + 1
+    flags = p.points[..., VERTEX_CHANNELS][p.mask()]
+    assert set(np.unique(flags)) <= {0.0, 1.0} and flags.any()
+    plain = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))], VertexPatchConfig(n_points=64))
+    assert plain.points.shape[2] == VERTEX_CHANNELS
+    np.testing.assert_array_equal(plain.points, p.points[..., :VERTEX_CHANNELS])
+    a, b = scene.gt.vertices[scene.gt.edges[:, 0]], scene.gt.vertices[scene.gt.edges[:, 1]]
+    e = edge_patches(ctx, a, b, EdgePatchConfig(n_points=64, features="xyz_rgb_gestalt_source"))
+    g = edge_patches(ctx, a, b, EdgePatchConfig(n_points=64, features="xyz_rgb_gestalt"))
+    assert e.points.shape[2] == 11
+    np.testing.assert_array_equal(e.points[..., :10], g.points)
+
+
+def _stroke_view(w: int = 1024, h: int = 768) -> View:
+    g = np.zeros((h, w, 3), np.uint8)
+    g[:] = GESTALT["unclassified"]
+    g[300:306, 200:600] = GESTALT["eave"]  # a horizontal eave from x=200 to x=599
+    g[306:500, 596:602] = GESTALT["rake"]  # meets a vertical stroke at its right end
+    g[100:106, 0:300] = GESTALT["ridge"]  # leaves the picture on the left
+    g[95:112, 290:307] = GESTALT["apex"]  # a dot at the ridge's right end
+    cam = Camera(np.array([[1000.0, 0, w / 2], [0, 1000.0, h / 2], [0, 0, 1]]), np.eye(3), np.zeros(3), w, h)
+    return View("v", g, g.copy(), np.zeros((h, w), np.float32), cam, None, np.zeros(0, np.int64))
+
+
+def test_stroke_ends_and_junctions():
+    view = _stroke_view()
+    ends = stroke_ends(view)
+    assert len(ends) == 6  # two per stroke
+    j = junctions(view, LineEndConfig(min_strokes=1))
+    # kept: the eave's left end, the eave/rake corner (one junction), the rake's lower end; dropped:
+    # the ridge's end at the border and its end under the apex dot
+    assert len(j) == 3
+    assert np.abs(j - [200.5, 303]).sum(axis=1).min() < 4
+    assert np.abs(j - [599, 303]).sum(axis=1).min() < 8
+    assert np.abs(j - [599, 499.5]).sum(axis=1).min() < 4
+    assert len(junctions(view, LineEndConfig(min_strokes=2))) == 1  # only the corner joins two strokes
+    lab, stats, cents = line_end_blobs(view)
+    assert len(stats) == 4 and lab.max() == 3 and (stats[1:, 4] > 0).all()
+
+
+@pytest.mark.parametrize("variant", ["2025", "2026"])
+def test_routes_run_and_the_line_end_class_votes(variant):
+    scene = tiny_scene(variant)
+    for name, cfg in ROUTES.items():
+        s, cands = run_stage1(scene, cfg)
+        assert cands.class_votes.shape == (len(cands), cfg.candidates.n_classes), name
+        d = np.linalg.norm(cands.centers[:, None] - scene.gt.vertices[None], axis=2)
+        assert (d.min(axis=0) <= 1.0).mean() >= 0.8, name
+        assert (cfg.fusion is None) == (s is scene)
+
+
+#: GT vertices with a candidate within 1 m on synthetic seeds 0-3 (2025, 2026 alternately) at 512 x 384,
+#: measured 2026-12-18: shipped 90 of 114, fused-lines 96 (the validation splits: docs/RESULTS.md §8)
+def test_fused_lines_lift_the_synthetic_recall(synth_row):
+    hits = {"shipped": 0, "fused-lines": 0}
+    n_gt = 0
+    for seed in range(4):
+        scene = Scene.from_row(synth_row(seed, ("2025", "2026")[seed % 2], (512, 384)))
+        n_gt += len(scene.gt.vertices)
+        for name in hits:
+            _, cands = run_stage1(scene, ROUTES[name])
+            d = np.linalg.norm(cands.centers[:, None] - scene.gt.vertices[None], axis=2).min(axis=0)
+            hits[name] += int((d <= 1.0).sum())
+    assert hits["fused-lines"] >= hits["shipped"] + 3, (hits, n_gt)
+
+
+def test_fused_methods_use_the_route_and_fall_back_on_the_unfused_scene():
+    m = get_method("pointnet-fused-mv")
+    assert m.cfg.fusion == ROUTES["fused-lines"].fusion and m.cfg.candidates.line_ends is not None
+    assert get_method("pointnet-mv").cfg.fusion is None
