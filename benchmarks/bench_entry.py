@@ -17,6 +17,9 @@ and the median CPU seconds. The first row is run once untimed by every timer (im
 
     python benchmarks/bench_entry.py --data data/speed25 --data data/speed26 --scenes 8 \\
         [--methods pointnet-tuned] [--other-tree /tmp/base] [--threads 1]
+    python benchmarks/bench_entry.py ... --methods pointnet-tuned,pointnet-fused-tuned@runs/fused/weights
+
+A method ``NAME@DIR`` is made, and its nets loaded, with the weights of folder ``DIR``.
 """
 from __future__ import annotations
 
@@ -74,10 +77,20 @@ def entry_timer(methods: list[str], net_threads: list[int | None] = ()):
     ``net_threads``, the PointNet methods also with ``PipelineConfig.threads`` set to each value."""
     from dataclasses import replace
 
-    from s23dr.methods import get_method
+    from s23dr.methods import get_method, weights_folder
     from s23dr.sample import Scene
 
-    ms = {m: get_method(m) for m in methods}
+    def make(spec: str):
+        name, _, folder = spec.partition("@")
+        if not folder:
+            return get_method(name)
+        with weights_folder(folder):
+            method = get_method(name)
+            for net in ("vertex_net", "edge_net"):  # loaded now, from DIR
+                getattr(method, net, None)
+        return method
+
+    ms = {m: make(m) for m in methods}
     for m in methods:
         if hasattr(ms[m], "cfg") and hasattr(ms[m].cfg, "threads"):
             for t in net_threads:

@@ -166,3 +166,19 @@ def test_fused_methods_use_the_route_and_fall_back_on_the_unfused_scene():
     m = get_method("pointnet-fused-mv")
     assert m.cfg.fusion == ROUTES["fused-lines"].fusion and m.cfg.candidates.line_ends is not None
     assert get_method("pointnet-mv").cfg.fusion is None
+
+
+def test_fused_recipe_makes_patches_over_the_route_with_the_flag(tmp_path):
+    from s23dr.pointnet import retrain
+
+    recipe = retrain.RECIPES["fused"]
+    run = retrain.Run(retrain.Settings(recipe, retrain.Sources("x", "train", "y")), tmp_path)
+    for kind in ("vertex", "edge"):
+        gen = retrain._gen_config(run, kind)
+        assert gen.fusion == ROUTES[recipe.stage1].fusion and gen.candidates == ROUTES[recipe.stage1].candidates
+        assert gen.vertex_patch.source_flag and gen.vertex_patch.channels == VERTEX_CHANNELS + 1
+    assert retrain._gen_config(run, "edge").edge_patch.features == "xyz_rgb_gestalt_source"
+    assert retrain.step_inputs(run.settings, 0)["stage1"] == "fused-lines"
+    shipped = retrain.Run(retrain.Settings(retrain.RECIPES["shipped"], retrain.Sources("x", "train", "y")), tmp_path)
+    assert "stage1" not in retrain.step_inputs(shipped.settings, 0)  # the shipped recipe's markers are as before
+    assert retrain._gen_config(shipped, "vertex").fusion is None
