@@ -32,6 +32,10 @@ than ``lift_clearance`` from every regular candidate becomes a candidate at the 
 median, with no member points (``from_depth``). On 16 synthetic 2025 scenes this recovers
 16 of 72 GT vertices the regular candidates miss (by 1 m) and adds 20 candidates, 17 of them
 within 1 m of a GT vertex.
+
+Line ends (``line_ends``, not in the paper, issue 19): the ends of the Gestalt edge strokes
+(``lines.py``) are blobs of one more class, clustered like the dots. With the cloud fused with
+aligned depth (``fusion.py``) the two are the ``fused-lines`` route of ``stage1.py``.
 """
 from __future__ import annotations
 
