@@ -121,9 +121,10 @@ def default_method(weights: Path | None = None) -> str:
         name = json.loads(entry.read_text()).get("method")
         if name and name.startswith("pointnet") and not pointnet_ready(weights):
             log.warning("%s names %s, which cannot run here (see above, or its weights are missing)", entry, name)
-        elif name == "pointnet-tuned" and not (weights / "pointnet_tuned.json").is_file():
-            log.warning("%s names pointnet-tuned but weights/pointnet_tuned.json is missing", entry)
-            return "pointnet"
+        elif name and name.startswith("pointnet") and name.endswith("-tuned") and not (weights / "pointnet_tuned.json").is_file():
+            untuned = name.removesuffix("-tuned")  # pointnet-fused-tuned -> pointnet-fused
+            log.warning("%s names %s but %s/pointnet_tuned.json is missing: running %s", entry, name, weights, untuned)
+            return untuned
         elif name == "baseline-tuned" and not (weights / "baseline_tuned.json").is_file():
             log.warning("%s names baseline-tuned but weights/baseline_tuned.json is missing", entry)
         elif name:

@@ -4,7 +4,6 @@ packages from the repo's ``packages/`` only)."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
