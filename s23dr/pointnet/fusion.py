@@ -41,7 +41,7 @@ from scipy.spatial import cKDTree
 
 from ..colors import GESTALT
 from ..sample import Points, Scene, View
-from .candidates import GESTALT_COLOURS, NO_CLASS, gestalt_classes
+from .gestalt import GESTALT_COLOURS, NO_CLASS, gestalt_classes
 
 log = logging.getLogger(__name__)
 

@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 
 from ..colors import GESTALT, GESTALT_EDGE_CLASSES, VERTEX_CLASSES
 from ..sample import View
+from .gestalt import _COLOUR_INDEX, blob_stats, gestalt_classes
 
 #: the Gestalt classes drawn as roof-edge strokes
 STROKE_CLASSES: tuple[str, ...] = GESTALT_EDGE_CLASSES
@@ -53,8 +54,6 @@ def stroke_ends(view: View, cfg: LineEndConfig = LineEndConfig()) -> np.ndarray:
     several pixels wide), vectorised over the strokes of a class: the principal axis of each
     stroke from its pixels' second moments, the ends from the extreme projections on it.
     """
-    from .candidates import _COLOUR_INDEX, gestalt_classes
-
     w = view.colmap.width
     f = max(1, int(round(w / cfg.work_width)))
     cls = gestalt_classes(view.gestalt)[::f, ::f]
@@ -102,8 +101,6 @@ def stroke_ends(view: View, cfg: LineEndConfig = LineEndConfig()) -> np.ndarray:
 
 def junctions(view: View, cfg: LineEndConfig = LineEndConfig()) -> np.ndarray:
     """(J, 2) pixel positions where ``min_strokes`` stroke ends meet, away from the border and the dots."""
-    from .candidates import blob_stats
-
     w, h = view.colmap.width, view.colmap.height
     k = w / 1024.0
     e = stroke_ends(view, cfg)

@@ -40,7 +40,8 @@ from scipy.spatial import cKDTree
 
 from ..colors import GESTALT, VERTEX_CLASSES
 from ..sample import Scene, View
-from .candidates import Candidates, blob_depths, blob_stats, depth_scale
+from .candidates import Candidates, depth_scale
+from .gestalt import blob_depths, blob_stats
 from .merge import merge_vertices
 
 log = logging.getLogger(__name__)

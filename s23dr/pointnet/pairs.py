@@ -45,7 +45,7 @@ from scipy.spatial.distance import cdist
 
 from ..colors import EDGE_CLASSES, GESTALT, GESTALT_EDGE_CLASSES
 from ..sample import Wireframe
-from .candidates import GESTALT_COLOURS, colour_mask, gestalt_classes
+from .gestalt import GESTALT_COLOURS, colour_mask, gestalt_classes
 from .patches import SceneContext
 
 log = logging.getLogger(__name__)

@@ -34,6 +34,11 @@ Under ``torchrun`` (``WORLD_SIZE`` > 1) every rank makes its share of the patche
 input shards, ``dataset_gen --num-shards/--shard-index``) and trains under DDP; rank 0 alone
 packages and tunes while the others wait at a barrier. ``--out`` must be one folder all ranks
 see (a shared file system across machines).
+
+Why one module of about 650 lines: the recipe's settings (the frozen ``Recipe`` dataclasses and
+``RECIPES``), its steps (each a short call of the stage's own code) and the resumable runner (the
+markers, ``--from``, the ranks' barriers, ``recipe.json``) are one contract: a step's marker holds
+the very settings the runner compares, so they are read together.
 """
 from __future__ import annotations
 

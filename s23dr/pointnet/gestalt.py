@@ -1,0 +1,131 @@
+"""Gestalt rasters as class images: one table lookup per pixel, then every colour mask, blob and
+blob depth of a view is cheap.
+
+``gestalt_classes(seg)`` gives each pixel the index of its colour in ``GESTALT_COLOURS`` (computed
+once per image and kept while the image lives, ``image_cache``); ``colour_mask``, ``colour_blobs``
+and ``blob_stats`` read it. Stage 1 (``candidates.py``: the vertex blobs), the stroke ends
+(``lines.py``), the multi-view dots (``multiview.py``), the pair scores (``pairs.py``) and the depth
+fusion's house mask (``fusion.py``) all use them.
+"""
+from __future__ import annotations
+
+import threading
+import weakref
+
+import cv2
+import numpy as np
+
+from ..colors import GESTALT
+
+#: the distinct Gestalt colours; ``gestalt_classes`` indexes them
+GESTALT_COLOURS: tuple[tuple[int, int, int], ...] = tuple(dict.fromkeys(tuple(c) for c in GESTALT.values()))
+_COLOUR_INDEX: dict[tuple[int, int, int], int] = {c: i for i, c in enumerate(GESTALT_COLOURS)}
+NO_CLASS = 255  #: ``gestalt_classes`` value of a colour not in ``GESTALT_COLOURS``
+_LUT: np.ndarray | None = None  # (2**24,) uint8: packed 0xRRGGBB -> colour index
+_IMAGE_CACHE: dict[int, tuple[weakref.ref, dict]] = {}  # id(image) -> (image, its derived products)
+_CACHE_LOCK = threading.Lock()
+
+
+def _lut() -> np.ndarray:
+    global _LUT
+    if _LUT is None:
+        lut = np.full(1 << 24, NO_CLASS, dtype=np.uint8)
+        keys = np.array([(r << 16) | (g << 8) | b for r, g, b in GESTALT_COLOURS], dtype=np.int64)
+        lut[keys] = np.arange(len(keys))
+        _LUT = lut
+    return _LUT
+
+
+def image_cache(img: np.ndarray) -> dict | None:
+    """A dict of products derived from the raster ``img``, kept while ``img`` lives (keyed by its
+    identity; rasters are treated as immutable, as ``Scene``'s are); None if it cannot be kept."""
+    key = id(img)
+    hit = _IMAGE_CACHE.get(key)
+    if hit is not None and hit[0]() is img:
+        return hit[1]
+    try:
+        ref = weakref.ref(img, lambda _r, k=key: _IMAGE_CACHE.pop(k, None))
+    except TypeError:  # no weak references to this object
+        return None
+    with _CACHE_LOCK:
+        _IMAGE_CACHE[key] = (ref, {})
+    return _IMAGE_CACHE[key][1]
+
+
+def gestalt_classes(seg: np.ndarray) -> np.ndarray:
+    """uint8 (H, W): per pixel of ``seg`` (H, W, 3) uint8 the index of its colour in
+    ``GESTALT_COLOURS`` (``NO_CLASS`` for any other colour): one table lookup per pixel, computed
+    once per image (``image_cache``), so every colour mask of a view is then one ``cv2.compare``."""
+    cache = image_cache(seg)
+    if cache is not None and "classes" in cache:
+        return cache["classes"]
+    packed = cv2.cvtColor(np.ascontiguousarray(seg), cv2.COLOR_RGB2BGRA).view(np.uint32)[..., 0]  # 0xAARRGGBB
+    np.bitwise_and(packed, np.uint32(0xFFFFFF), out=packed)
+    cls = np.take(_lut(), packed)
+    cls.flags.writeable = False
+    if cache is not None:
+        cache["classes"] = cls
+    return cls
+
+
+def colour_mask(seg: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
+    """uint8 (H, W) mask, 255 where ``seg`` (H, W, 3) has exactly colour ``rgb``, else 0.
+
+    Gestalt colours are read off ``gestalt_classes`` (computed once per image); any other colour
+    with ``cv2.inRange``. Both give the same mask.
+    """
+    idx = _COLOUR_INDEX.get(tuple(int(v) for v in rgb))
+    if idx is None or seg.dtype != np.uint8 or seg.ndim != 3 or seg.shape[2] != 3:
+        c = np.asarray(rgb, dtype=np.uint8)
+        return cv2.inRange(np.ascontiguousarray(seg), c, c)
+    return cv2.compare(gestalt_classes(seg), idx, cv2.CMP_EQ)
+
+
+def colour_blobs(seg: np.ndarray, rgb: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """8-connected blobs of colour ``rgb`` in ``seg`` (H, W, 3).
+
+    Returns the label image (H, W) int32 (0 = no blob), ``cv2`` stats (n, 5: x, y, w, h, area)
+    and centroids (n, 2) in image coordinates, row 0 being the background. Only the bounding box
+    of the colour is labelled, which is what makes it fast on mostly empty masks.
+    """
+    full = colour_mask(seg, rgb)
+    h, w = full.shape
+    lab = np.zeros((h, w), dtype=np.int32)
+    bx, by, bw, bh = cv2.boundingRect(full)
+    if bw == 0 or bh == 0:
+        stats, cents = np.zeros((1, 5), np.int32), np.zeros((1, 2))
+    else:
+        _n, crop, stats, cents = cv2.connectedComponentsWithStats(full[by:by + bh, bx:bx + bw], connectivity=8,
+                                                                  ltype=cv2.CV_32S)
+        lab[by:by + bh, bx:bx + bw] = crop
+        stats = stats.copy()
+        stats[:, 0] += bx
+        stats[:, 1] += by
+        cents = cents + [bx, by]
+    cache = image_cache(seg)
+    if cache is not None:
+        cache[("blob_stats", tuple(int(v) for v in rgb))] = (stats, cents)
+    return lab, stats, cents
+
+
+def blob_stats(seg: np.ndarray, rgb: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``colour_blobs(seg, rgb)``'s stats and centroids, without the label image (reused from an
+    earlier ``colour_blobs`` call on the same image when there was one)."""
+    cache = image_cache(seg)
+    hit = cache.get(("blob_stats", tuple(int(v) for v in rgb))) if cache is not None else None
+    if hit is not None:
+        return hit
+    _lab, stats, cents = colour_blobs(seg, rgb)
+    return stats, cents
+
+
+def blob_depths(depth: np.ndarray, stats: np.ndarray, grow: int, percentile: float) -> np.ndarray:
+    """Per blob (stats rows), ``percentile`` of the valid (> 0) depths in its box grown by ``grow`` px; 0 if none."""
+    h, w = depth.shape
+    out = np.zeros(len(stats))
+    for k, (x0, y0, bw, bh, _area) in enumerate(stats):
+        win = depth[max(y0 - grow, 0): min(y0 + bh + grow, h), max(x0 - grow, 0): min(x0 + bw + grow, w)]
+        valid = win[win > 0]
+        if len(valid):
+            out[k] = np.percentile(valid, percentile)
+    return out
