@@ -269,16 +269,20 @@ def test_script_repo_layout_2026(synth_row, tmp_path):
 
 PUSHED, OTHER = "standin-user/s23dr-entry", "hf_someone_else"
 ATTRS = "*.whl filter=lfs diff=lfs merge=lfs -text\n*.safetensors filter=lfs diff=lfs merge=lfs -text\n"
-PUSH_DRIVER = """
-    import json, sys
-    from huggingface_hub import HfApi
-    repo, folder, private = sys.argv[1], sys.argv[2], sys.argv[3] == "private"
-    api = HfApi()
+#: a client driver's helper: ``["ok", f()]``, or the error's type, HTTP status and message
+ATTEMPT = """
     def attempt(f):
         try:
             return ["ok", f()]
         except Exception as e:
             return [type(e).__name__, getattr(getattr(e, "response", None), "status_code", None), str(e)]
+"""
+PUSH_DRIVER = """
+    import json, sys
+    from huggingface_hub import HfApi
+    repo, folder, private = sys.argv[1], sys.argv[2], sys.argv[3] == "private"
+    api = HfApi()
+""" + ATTEMPT + """
     out = {"create": attempt(lambda: str(api.create_repo(repo, repo_type="model", private=private, exist_ok=True)))}
     out["attrs"] = attempt(lambda: api.upload_file(path_or_fileobj=folder + "/.gitattributes",
                                                    path_in_repo=".gitattributes", repo_id=repo, repo_type="model").oid)
@@ -535,11 +539,7 @@ def test_commit_rules_the_hub_enforces(hub, tmp_path):
         import json
         from huggingface_hub import HfApi
         api = HfApi()
-        def attempt(f):
-            try:
-                return ["ok", f()]
-            except Exception as e:
-                return [type(e).__name__, getattr(getattr(e, "response", None), "status_code", None), str(e)]
+        {textwrap.indent(textwrap.dedent(ATTEMPT), "        ").strip()}
         print(json.dumps({{
             "missing": attempt(lambda: api.delete_file("nope.txt", {repo!r}).oid),
             "b": attempt(lambda: api.upload_file(path_or_fileobj=b"b", path_in_repo="b.txt", repo_id={repo!r}).oid),
