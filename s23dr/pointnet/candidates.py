@@ -50,7 +50,8 @@ from scipy.spatial import cKDTree
 
 from ..colors import GESTALT, VERTEX_CLASSES
 from ..sample import Scene, View
-from .gestalt import blob_depths, colour_blobs
+from .gestalt import _IMAGE_CACHE, blob_depths, blob_stats, colour_blobs, colour_mask, gestalt_classes  # noqa: F401
+# (re-exported: the class-image helpers lived here before gestalt.py; tests/test_fast_paths.py reads them here)
 from .lines import LineEndConfig, line_end_blobs
 
 log = logging.getLogger(__name__)
