@@ -77,20 +77,10 @@ def entry_timer(methods: list[str], net_threads: list[int | None] = ()):
     ``net_threads``, the PointNet methods also with ``PipelineConfig.threads`` set to each value."""
     from dataclasses import replace
 
-    from s23dr.methods import get_method, weights_folder
+    from s23dr.methods import get_method, method_spec
     from s23dr.sample import Scene
 
-    def make(spec: str):
-        name, _, folder = spec.partition("@")
-        if not folder:
-            return get_method(name)
-        with weights_folder(folder):
-            method = get_method(name)
-            for net in ("vertex_net", "edge_net"):  # loaded now, from DIR
-                getattr(method, net, None)
-        return method
-
-    ms = {m: make(m) for m in methods}
+    ms = {m: method_spec(m) for m in methods}
     for m in methods:
         if hasattr(ms[m], "cfg") and hasattr(ms[m].cfg, "threads"):
             for t in net_threads:

@@ -13,7 +13,7 @@ uses on the row's images, outside ``from_row``), the COLMAP parse (``read_colmap
 the rest of ``from_row``. Predict stages: whatever of ``STAGES`` the method calls; ``other``
 is the predict time outside every named stage.
 
-    python benchmarks/profile_entry.py --data data/speed25 --scenes 8 [--methods pointnet-tuned,baseline-tuned]
+    python benchmarks/profile_entry.py --data data/speed25 --scenes 8 [--methods pointnet-tuned,pointnet-fused-tuned@weights/fused]
         [--threads N] [--json out.json]
     python benchmarks/profile_entry.py --data data/speed25 --png    # PNG decode: PIL against cv2
 
@@ -46,6 +46,8 @@ log = logging.getLogger("profile_entry")
 #: module does not have are skipped (the list covers the code before and after the speed work).
 STAGES: tuple[tuple[str, str, str], ...] = (
     ("s23dr.sample", "read_colmap_zip", "decode: COLMAP parse"),
+    ("s23dr.pointnet.predict", "stage_scene", "stage 1: depth fusion (fused routes)"),
+    ("s23dr.pointnet.candidates", "line_end_blobs", "stage 1: line ends (fused-lines)"),
     ("s23dr.pointnet.predict", "find_candidates", "stage 1 (candidates)"),
     ("s23dr.pointnet.predict", "dot_candidates", "dot candidates"),
     ("s23dr.pointnet.patches", "SceneContext.labels", "point labels (views' Gestalt/ADE at points)"),
@@ -196,7 +198,7 @@ def main() -> None:
     import torch
 
     from s23dr.data import iter_rows
-    from s23dr.methods import get_method
+    from s23dr.methods import method_spec
 
     if args.threads:
         import cv2
@@ -214,7 +216,7 @@ def main() -> None:
           f"{torch.get_num_threads()}")
 
     timers = Timers()
-    methods = {name: get_method(name) for name in args.methods.split(",")}
+    methods = {name: method_spec(name) for name in args.methods.split(",")}
     for m in methods.values():  # warm-up: imports, weights, first-call costs
         m.predict(Scene.from_row(rows[0]))
     install(timers)

@@ -134,3 +134,16 @@ def get_method(name: str) -> Method:
     if name not in _FACTORIES:
         raise KeyError(f"unknown method {name!r}; available: {', '.join(sorted(_FACTORIES)) or 'none'}")
     return _FACTORIES[name]()
+
+
+def method_spec(spec: str) -> Method:
+    """``get_method`` of ``"NAME"``, or of ``"NAME@DIR"`` with its nets loaded now from the weights folder
+    ``DIR`` (the benchmarks' way to set two entries side by side in one process)."""
+    name, _, folder = spec.partition("@")
+    if not folder:
+        return get_method(name)
+    with weights_folder(folder):
+        method = get_method(name)
+        for net in ("vertex_net", "edge_net"):  # loaded now, from DIR
+            getattr(method, net, None)
+    return method

@@ -18,6 +18,7 @@ import io
 import logging
 import tempfile
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -167,7 +168,12 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
         raise fail(f"cannot read the COLMAP model: {exc}") from exc
 
     try:
-        depths = _depth_views(row["depth"], row.get("__depth_unit__"))
+        gestalts, ades, depth_files = _decode_files([row["gestalt"], row["ade"], row["depth"]])
+    except Exception as exc:  # each view's image is decoded again below, for the error message
+        gestalts, ades, depth_files = row["gestalt"], row["ade"], row["depth"]
+        log.debug("scene %s: threaded decode failed (%r), decoding view by view", order_id, exc)
+    try:
+        depths = _depth_views(depth_files, row.get("__depth_unit__"))
     except Exception as exc:
         raise fail(f"cannot decode the depth images: {exc}") from exc
     id_to_idx = _index_of(points.ids)
@@ -191,8 +197,8 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
                 bpo = _bpo_camera(K, R, t.reshape(3), colmap_cam.width, colmap_cam.height)
         try:
             size = colmap_cam.size
-            gestalt = _rgb(row["gestalt"][i], size, cv2.INTER_NEAREST)
-            ade = _rgb(row["ade"][i], size, cv2.INTER_NEAREST)
+            gestalt = _rgb(gestalts[i], size, cv2.INTER_NEAREST)
+            ade = _rgb(ades[i], size, cv2.INTER_NEAREST)
             depth = _depth(depths[i], size)
         except Exception as exc:
             raise fail(f"view {i}: cannot decode images: {exc}") from exc
@@ -256,12 +262,41 @@ def _is_file(img: Any) -> bool:
     return isinstance(img, (bytes, bytearray, memoryview))
 
 
+class _Decoded:
+    """An encoded row's image, decoded (``_decode_files``) but still known to have been a file."""
+
+    __slots__ = ("array",)
+
+    def __init__(self, array: np.ndarray) -> None:
+        self.array = array
+
+
+def _decode_files(lists: Sequence[Sequence[Any]]) -> list[list[Any]]:
+    """``lists`` of images with the files' bytes among them decoded (``_Decoded``) on ``cv2``'s
+    thread count: the PNG inflate (zlib, in ``cv2.imdecode``) releases the GIL, so a row's 3 x V
+    images decode side by side where cv2 may use several threads, one by one in the runner's
+    workers (one thread each). Arrays and PIL images pass through."""
+    jobs = [(li, i) for li, images in enumerate(lists) for i, img in enumerate(images) if _is_file(img)]
+    out = [list(images) for images in lists]
+    if not jobs:
+        return out
+    n = min(cv2.getNumThreads(), len(jobs), 8)
+    if n > 1:
+        with ThreadPoolExecutor(n) as pool:
+            arrays = list(pool.map(lambda job: _to_array(lists[job[0]][job[1]]), jobs))
+    else:
+        arrays = [_to_array(lists[li][i]) for li, i in jobs]
+    for (li, i), arr in zip(jobs, arrays):
+        out[li][i] = _Decoded(arr)
+    return out
+
+
 def _depth_views(images: Sequence[Any], unit: str | None = None) -> Sequence[Any]:
     """The depth views; those of an encoded row (files' bytes) decoded here and brought to 16-bit
     millimetres by the data layer's own rule (``s23dr.depth.depth_mm``: ``S23DR_DEPTH_UNIT``,
     else ``unit``, the one the row's layout named (``__depth_unit__``), else the unit guessed from
     all views), as it does for the rows it decodes itself."""
-    if not any(_is_file(d) for d in images):
+    if not any(_is_file(d) or isinstance(d, _Decoded) for d in images):
         return images
     return depth_mm([_to_array(d) for d in images], unit)
 
@@ -269,6 +304,8 @@ def _depth_views(images: Sequence[Any], unit: str | None = None) -> Sequence[Any
 def _to_array(img: Any) -> np.ndarray:
     if isinstance(img, np.ndarray):
         return img
+    if isinstance(img, _Decoded):
+        return img.array
     if isinstance(img, Mapping) and "bytes" in img:
         img = img["bytes"]
     if isinstance(img, (bytes, bytearray, memoryview)):

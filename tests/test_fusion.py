@@ -147,6 +147,19 @@ def test_routes_run_and_the_line_end_class_votes(variant):
         assert (cfg.fusion is None) == (s is scene)
 
 
+def test_dot_candidates_join_line_end_candidates():
+    """Multi-view dot candidates (no ``line_end`` column) concatenate with the fused-lines route's."""
+    from s23dr.pointnet.candidates import concat_candidates
+    from s23dr.pointnet.multiview import MultiViewConfig, dot_candidates
+
+    s, cands = run_stage1(tiny_scene(), ROUTES["fused-lines"])
+    dots = dot_candidates(s, cands.centers[:2], MultiViewConfig(candidates=True))
+    both = concat_candidates(cands, dots)
+    assert both.class_votes.shape == (len(cands) + len(dots), cands.class_votes.shape[1])
+    assert (both.class_votes[len(cands):, -1] == 0).all()
+    np.testing.assert_array_equal(both.class_votes[len(cands):, :-1], dots.class_votes)
+
+
 #: GT vertices with a candidate within 1 m on synthetic seeds 0-3 (2025, 2026 alternately) at 512 x 384,
 #: measured 2026-12-18: shipped 90 of 114, fused-lines 96 (the validation splits: docs/RESULTS.md §9)
 def test_fused_lines_lift_the_synthetic_recall(synth_row):
@@ -182,3 +195,24 @@ def test_fused_recipe_makes_patches_over_the_route_with_the_flag(tmp_path):
     shipped = retrain.Run(retrain.Settings(retrain.RECIPES["shipped"], retrain.Sources("x", "train", "y")), tmp_path)
     assert "stage1" not in retrain.step_inputs(shipped.settings, 0)  # the shipped recipe's markers are as before
     assert retrain._gen_config(shipped, "vertex").fusion is None
+
+
+def test_tta_benchmark_scores_what_predict_gives(synth_row):
+    """benchmarks/tta_hss.py shares Stage 1 across turn counts: at the method's own count its HSS is predict's."""
+    import importlib.util
+    from pathlib import Path
+
+    from s23dr.metric import hss
+    from s23dr.pointnet.predict import FUSED_TTA_ROTATIONS
+
+    spec = importlib.util.spec_from_file_location("tta_hss", Path(__file__).resolve().parents[1] / "benchmarks" / "tta_hss.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    rows = [synth_row(seed, variant) for seed, variant in ((2, "2025"), (3, "2026"))]
+    method = get_method("pointnet-fused-tuned")
+    res = bench.measure(rows, method, [1, FUSED_TTA_ROTATIONS])
+    for row, got in zip(rows, res[FUSED_TTA_ROTATIONS]["scores"]):
+        scene = Scene.from_row(row)
+        wf = method.predict(scene)
+        assert got == pytest.approx(tuple(hss(wf.vertices, wf.edges, scene.gt.vertices, scene.gt.edges)), abs=1e-12)
+    assert res[FUSED_TTA_ROTATIONS]["agree"] == [1.0, 1.0] and len(res[1]["seconds"]) == 2

@@ -175,6 +175,26 @@ def test_encoded_rows_become_the_same_scene(tmp_path, name, monkeypatch):
                     assert got.dtype == want.dtype and np.array_equal(got, want), k
 
 
+def test_encoded_rows_decode_the_same_on_one_thread_and_on_several(tmp_path):
+    """``Scene.from_row`` decodes a row's images side by side on cv2's thread count (one in the
+    runner's workers): the scene is the same either way."""
+    import cv2
+
+    shard = write_tar(tmp_path / "x-000.tar", [(f"s{i}", sample_members(r, Layout())) for i, r in enumerate(rows())])
+    before = cv2.getNumThreads()
+    scenes = {}
+    try:
+        for threads in (1, 4):
+            cv2.setNumThreads(threads)
+            scenes[threads] = [Scene.from_row(r) for r in data.iter_rows(shard, encoded=True)]
+    finally:
+        cv2.setNumThreads(before)
+    for a, b in zip(scenes[1], scenes[4]):
+        for va, vb in zip(a.views, b.views):
+            for k in ("gestalt", "ade", "depth"):
+                assert np.array_equal(getattr(va, k), getattr(vb, k)), k
+
+
 def test_encoded_rows_of_a_corrupt_png_fail_in_the_scene_not_the_stream(tmp_path):
     members = sample_members(rows()[0], Layout())
     members["gestalt.1.png"] = members["gestalt.1.png"][:40]

@@ -332,10 +332,12 @@ def depth_candidates(lifted: Lifted, existing: np.ndarray, cfg: CandidateConfig,
 
 
 def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
-    """Candidates of ``a`` then ``b``."""
+    """Candidates of ``a`` then ``b``; class votes of fewer columns (e.g. no ``line_end``) are padded with zeros."""
+    width = max(a.class_votes.shape[1], b.class_votes.shape[1])
+    votes = [np.pad(v, ((0, 0), (0, width - v.shape[1]))) for v in (a.class_votes, b.class_votes)]
     return Candidates(
         np.concatenate([a.centers, b.centers]), np.concatenate([a.members, b.members]),
-        np.concatenate([a.offsets, a.offsets[-1] + b.offsets[1:]]), np.concatenate([a.class_votes, b.class_votes]),
+        np.concatenate([a.offsets, a.offsets[-1] + b.offsets[1:]]), np.concatenate(votes),
         np.concatenate([a.n_views, b.n_views]), np.concatenate([a.from_depth, b.from_depth]),
     )
 

@@ -43,6 +43,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from functools import cached_property
+from itertools import chain
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -155,7 +156,7 @@ class SceneContext:
             g = gestalt_index(_pack(view.gestalt[px[:, 1], px[:, 0]]))
             a = _pack(view.ade[px[:, 1], px[:, 0]])
             good = g >= 0
-            np.add.at(votes, idx[good] * n_cls + g[good], 1)
+            votes += np.bincount(idx[good] * n_cls + g[good], minlength=n * n_cls).astype(np.int32)
             house[idx] += np.isin(a, _HOUSE_KEYS)
             seen[idx] += 1
         votes = votes.reshape(n, n_cls)
@@ -346,7 +347,7 @@ def edge_patches(ctx: SceneContext, a: np.ndarray, b: np.ndarray, cfg: EdgePatch
     centres = mid[c_owner] + t[:, None] * u[c_owner]
     balls = ctx.tree.query_ball_point(centres, r=cfg.radius * np.sqrt(2.0) * (1 + 1e-9) + 1e-12)
     counts = np.array([len(b) for b in balls], dtype=np.int64)
-    flat = np.fromiter((i for b in balls for i in b), dtype=np.int64, count=int(counts.sum()))
+    flat = np.fromiter(chain.from_iterable(balls), dtype=np.int64, count=int(counts.sum()))
     key = np.unique(np.repeat(c_owner, counts) * len(ctx.xyz_f) + flat)
     owner, cand = key // len(ctx.xyz_f), key % len(ctx.xyz_f)
     rel = ctx.xyz_f[cand] - mid[owner]

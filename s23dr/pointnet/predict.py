@@ -402,6 +402,10 @@ def _tuned() -> PointNetPipeline:
 #: over the cloud fused with aligned depth (stage1.ROUTES, docs/RESULTS.md §9); their nets read the point-source flag
 FUSED_ROUTE = "fused-lines"
 
+#: test-time turns of ``pointnet-fused-mv`` / ``-tuned``: 2, not 4, for the speed target (issue 19): on 60 tune
+#: scenes 4 -> 2 turns costs 0.002 mean HSS and halves the VertexNet's time (benchmarks/tta_hss.py, RESULTS §9)
+FUSED_TTA_ROTATIONS = 2
+
 
 def _fused(name: str, **overrides) -> PointNetPipeline:
     from .stage1 import ROUTES
@@ -417,12 +421,12 @@ def _fused_plain() -> PointNetPipeline:
 
 @register("pointnet-fused-mv")
 def _fused_mv() -> PointNetPipeline:
-    return _fused("pointnet-fused-mv", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW)
+    return _fused("pointnet-fused-mv", tta_rotations=FUSED_TTA_ROTATIONS, multiview=MULTIVIEW)
 
 
 @register("pointnet-fused-tuned")
 def _fused_tuned() -> PointNetPipeline:
-    return _fused("pointnet-fused-tuned", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW, **load_thresholds(),
+    return _fused("pointnet-fused-tuned", tta_rotations=FUSED_TTA_ROTATIONS, multiview=MULTIVIEW, **load_thresholds(),
                   fallback=SPARSE_FALLBACK)
 
 
