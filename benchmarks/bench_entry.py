@@ -17,7 +17,7 @@ and the median CPU seconds. The first row is run once untimed by every timer (im
 
     python benchmarks/bench_entry.py --data data/speed25 --data data/speed26 --scenes 8 \\
         [--methods pointnet-tuned] [--other-tree /tmp/base] [--threads 1]
-    python benchmarks/bench_entry.py ... --methods pointnet-tuned,pointnet-fused-tuned@runs/fused/weights
+    python benchmarks/bench_entry.py ... --methods pointnet-fused-tuned,pointnet-tuned@weights/colmap
 
 A method ``NAME@DIR`` is made, and its nets loaded, with the weights of folder ``DIR``.
 """
@@ -109,11 +109,13 @@ def main() -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", action="append", required=True, help="shards (repeatable: one table each)")
+    if "--serve" not in sys.argv:  # this tree's s23dr; a --serve child takes the other tree's from PYTHONPATH
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from s23dr.data import add_members_arg
 
     add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=8, help="scenes per --data")
-    ap.add_argument("--methods", default="pointnet-tuned")
+    ap.add_argument("--methods", default="pointnet-fused-tuned")
     ap.add_argument("--other-tree", type=Path, help="also time --methods from this checkout (child process)")
     ap.add_argument("--threads", type=int, help="torch / cv2 threads of every timer (default: the libraries')")
     ap.add_argument("--net-threads", default="", help="also time the PointNet methods with these "
@@ -131,7 +133,6 @@ def main() -> None:
     if args.serve:  # s23dr comes from PYTHONPATH (the other tree)
         child(args)
         return
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
     methods = args.methods.split(",")
     timer = entry_timer(methods, [int(t) or None for t in args.net_threads.split(",") if t.strip()])

@@ -35,7 +35,7 @@ def main() -> None:
     add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=8, help="rows per --data")
     ap.add_argument("--workers", type=int, default=os.cpu_count())
-    ap.add_argument("--method", default="pointnet-tuned")
+    ap.add_argument("--method", default="pointnet-fused-tuned")
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)

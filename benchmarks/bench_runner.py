@@ -43,7 +43,7 @@ def main() -> None:
     ap.add_argument("--data", action="append", required=True)
     add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=8, help="rows per --data")
-    ap.add_argument("--method", default="pointnet-tuned")
+    ap.add_argument("--method", default="pointnet-fused-tuned")
     ap.add_argument("--settings", default="1:2:pil,1:2:enc,2:4:pil,2:4:enc,2:8:enc",
                     help="WORKERS:MAX_INFLIGHT:ROWS,... (ROWS: enc or pil)")
     ap.add_argument("--repeat", type=int, default=2)

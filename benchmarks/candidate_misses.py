@@ -3,7 +3,7 @@
     python benchmarks/candidate_misses.py --data data/tune25 --data data/tune26 --scenes 15
 
 A GT vertex is *missed* when no Stage-1 candidate (``--route``, a key of ``stage1.ROUTES``;
-default ``shipped``: the paper's clusters plus the depth fallback) lies within ``--radius`` of
+default ``colmap``: the paper's clusters plus the depth fallback) lies within ``--radius`` of
 it. COLMAP points are the cloud's own, not fused depth points. For the missed ones the script
 prints how many COLMAP points lie within 0.5 m (clusters need points), in how many views a
 Gestalt vertex dot lies within ``--gate-px`` (at 1024 px width) of the vertex's projection
@@ -70,7 +70,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=15, help="first N scenes of each --data")
     ap.add_argument("--radius", type=float, default=1.0, help="m: a GT vertex with no candidate this close is missed")
     ap.add_argument("--gate-px", type=float, default=16.0, help="px at 1024 width: a dot this close sees the vertex")
-    ap.add_argument("--route", default="shipped", choices=sorted(ROUTES), help="the Stage-1 route")
+    ap.add_argument("--route", default="colmap", choices=sorted(ROUTES), help="the Stage-1 route")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     counts: Counter[str] = Counter()

@@ -1,7 +1,7 @@
 """Stage-1 candidate recall of each route (``stage1.ROUTES``), side by side on the same scenes.
 
     python benchmarks/candidate_recall.py --data data/val25 --data data/val26 --scenes 100 \
-        --routes paper,shipped,fused --figure docs/figures/stage1/recall.png --json recall.json
+        --routes paper,colmap,fused --figure docs/figures/stage1/recall.png --json recall.json
 
 Per route and source: the share of GT vertices with a candidate within 1 m and within 0.5 m
 (pooled over the GT vertices of all scenes; the per-scene mean in brackets, as the patch

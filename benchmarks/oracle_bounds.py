@@ -1,9 +1,9 @@
 """Upper bounds of the 3D pipeline's HSS: what perfect Stage-2/3 decisions would score on the same scenes.
 
     python benchmarks/oracle_bounds.py --data data/val25 --scenes 100
-    python benchmarks/oracle_bounds.py --data data/val25 --method pointnet-fused-tuned --weights runs/fused/weights
+    python benchmarks/oracle_bounds.py --data data/val25 --method pointnet-tuned --weights weights/colmap
 
-Per scene the shipped entry (``--method``, default ``pointnet-tuned``, without its sparse-scene
+Per scene the shipped entry (``--method``, default ``pointnet-fused-tuned``, without its sparse-scene
 fallback; ``--weights``: another weights folder) is run
 once, and its intermediate results are re-assembled with GT-labelled decisions:
 
@@ -80,7 +80,7 @@ def main() -> None:
     add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=100, help="first N scenes")
     ap.add_argument("--radius", type=float, default=0.5, help="m: a vertex this close to a GT vertex is it")
-    ap.add_argument("--method", default="pointnet-tuned", help="the entry's method (a pointnet pipeline)")
+    ap.add_argument("--method", default="pointnet-fused-tuned", help="the entry's method (a pointnet pipeline)")
     ap.add_argument("--weights", help="weights folder (default: weights/)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)

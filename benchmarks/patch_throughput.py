@@ -3,7 +3,7 @@
     python benchmarks/patch_throughput.py --data data/val25 --limit 12 [--scenes-projected 25000]
     python benchmarks/patch_throughput.py --memory 30000   # anonymous memory: mapped vs loaded patch shards
 
-The first form runs the shipped recipe's two patch steps (``retrain.RECIPES["shipped"]``, the
+The first form runs the shipped recipe's two patch steps (``retrain.RECIPES["colmap"]``, the
 ``cpu`` config's points per patch; edge patches over the shipped ``weights/vertex_net``) in this
 process with one worker and one thread, and reports CPU seconds per scene and per patch, bytes
 per patch on disk and, scaled linearly, CPU hours and disk for ``--scenes-projected`` scenes.
@@ -35,7 +35,7 @@ def throughput(data: str, split: str | None, limit: int, projected: int) -> dict
     from s23dr.pointnet.dataset_gen import generate, summarize_folder
 
     torch.set_num_threads(1)
-    settings = retrain.Settings(retrain.RECIPES["shipped"], retrain.Sources(data, split))
+    settings = retrain.Settings(retrain.RECIPES["colmap"], retrain.Sources(data, split))
     out: dict = {"data": data, "split": split, "scenes": limit, "config": settings.recipe.config}
     with tempfile.TemporaryDirectory() as tmp:
         run = retrain.Run(settings, Path(tmp), progress=False)

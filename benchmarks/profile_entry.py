@@ -13,7 +13,7 @@ uses on the row's images, outside ``from_row``), the COLMAP parse (``read_colmap
 the rest of ``from_row``. Predict stages: whatever of ``STAGES`` the method calls; ``other``
 is the predict time outside every named stage.
 
-    python benchmarks/profile_entry.py --data data/speed25 --scenes 8 [--methods pointnet-tuned,pointnet-fused-tuned@weights/fused]
+    python benchmarks/profile_entry.py --data data/speed25 --scenes 8 [--methods pointnet-fused-tuned,pointnet-tuned@weights/colmap]
         [--threads N] [--json out.json]
     python benchmarks/profile_entry.py --data data/speed25 --png    # PNG decode: PIL against cv2
 
@@ -184,7 +184,7 @@ def main() -> None:
 
     add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=8, help="scenes per --data")
-    ap.add_argument("--methods", default="pointnet-tuned,baseline-tuned")
+    ap.add_argument("--methods", default="pointnet-fused-tuned,baseline-tuned")
     ap.add_argument("--threads", type=int, help="torch / cv2 threads (default: the libraries' own)")
     ap.add_argument("--json", type=Path, help="write the per-method tables here")
     ap.add_argument("--png", action="store_true", help="instead: PIL against cv2 on the shards' PNG members")

@@ -1,7 +1,7 @@
 """Test-time turns of the VertexNet: mean HSS and VertexNet seconds per scene, per turn count, on the same scenes.
 
     python benchmarks/tta_hss.py --data data/tune25 --data data/tune26 --scenes 30 \\
-        --method pointnet-fused-tuned@weights/fused --rotations 1 2 4
+        --method pointnet-fused-tuned --rotations 1 2 4
 
 For each scene, Stage 1 and the patches run once; the VertexNet then runs over them with each
 ``--rotations`` count (``PointNetPipeline.vertex_outputs``, the code inference uses), and the
@@ -67,7 +67,7 @@ def main() -> None:
     ap.add_argument("--data", action="append", required=True, help="a source with GT (repeatable)")
     add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=30, help="first N scenes of each --data")
-    ap.add_argument("--method", default="pointnet-fused-tuned@weights/fused", help="NAME or NAME@WEIGHTS_DIR")
+    ap.add_argument("--method", default="pointnet-fused-tuned", help="NAME or NAME@WEIGHTS_DIR")
     ap.add_argument("--rotations", type=int, nargs="+", default=[1, 2, 4])
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)

@@ -161,9 +161,9 @@ def test_dot_candidates_join_line_end_candidates():
 
 
 #: GT vertices with a candidate within 1 m on synthetic seeds 0-3 (2025, 2026 alternately) at 512 x 384,
-#: measured 2026-12-18: shipped 90 of 114, fused-lines 96 (the validation splits: docs/RESULTS.md §9)
+#: measured 2026-12-18: colmap (then called shipped) 90 of 114, fused-lines 96 (the validation splits: docs/RESULTS.md §9)
 def test_fused_lines_lift_the_synthetic_recall(synth_row):
-    hits = {"shipped": 0, "fused-lines": 0}
+    hits = {"colmap": 0, "fused-lines": 0}
     n_gt = 0
     for seed in range(4):
         scene = Scene.from_row(synth_row(seed, ("2025", "2026")[seed % 2], (512, 384)))
@@ -172,7 +172,7 @@ def test_fused_lines_lift_the_synthetic_recall(synth_row):
             _, cands = run_stage1(scene, ROUTES[name])
             d = np.linalg.norm(cands.centers[:, None] - scene.gt.vertices[None], axis=2).min(axis=0)
             hits[name] += int((d <= 1.0).sum())
-    assert hits["fused-lines"] >= hits["shipped"] + 3, (hits, n_gt)
+    assert hits["fused-lines"] >= hits["colmap"] + 3, (hits, n_gt)
 
 
 def test_fused_methods_use_the_route_and_fall_back_on_the_unfused_scene():
@@ -192,8 +192,8 @@ def test_fused_recipe_makes_patches_over_the_route_with_the_flag(tmp_path):
         assert gen.vertex_patch.source_flag and gen.vertex_patch.channels == VERTEX_CHANNELS + 1
     assert retrain._gen_config(run, "edge").edge_patch.features == "xyz_rgb_gestalt_source"
     assert retrain.step_inputs(run.settings, 0)["stage1"] == "fused-lines"
-    shipped = retrain.Run(retrain.Settings(retrain.RECIPES["shipped"], retrain.Sources("x", "train", "y")), tmp_path)
-    assert "stage1" not in retrain.step_inputs(shipped.settings, 0)  # the shipped recipe's markers are as before
+    shipped = retrain.Run(retrain.Settings(retrain.RECIPES["colmap"], retrain.Sources("x", "train", "y")), tmp_path)
+    assert "stage1" not in retrain.step_inputs(shipped.settings, 0)  # the colmap recipe's markers are as before
     assert retrain._gen_config(shipped, "vertex").fusion is None
 
 

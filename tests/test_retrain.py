@@ -38,7 +38,7 @@ def source(tmp_path_factory) -> Path:
     return root
 
 
-def smoke_args(source: Path, out: Path, recipe: str = "shipped") -> list[str]:
+def smoke_args(source: Path, out: Path, recipe: str = "colmap") -> list[str]:
     """The README's smoke run: the shipped recipe shrunk to one epoch on 6 scenes."""
     return ["--data", str(source), "--split", "train", "--tune-split", "validation", "--out", str(out),
             "--recipe", recipe, "--config", "cpu", "--epochs", "1", "--batch-size", "16", "--workers", "1",
@@ -85,7 +85,7 @@ def test_retrain_makes_an_entry_folder(smoke_run):
     assert [(s["role"], s["split"], s["samples"]) for s in rec["sources"]] == [
         ("train", "train", TRAIN_SCENES), ("tune", "validation", TUNE_SCENES)]
     assert list(rec["steps"]) == list(retrain.STEP_NAMES) and all(s["seconds"] >= 0 for s in rec["steps"].values())
-    shipped_edge = dataclasses.asdict(retrain.RECIPES["shipped"].edge_patches)
+    shipped_edge = dataclasses.asdict(retrain.RECIPES["colmap"].edge_patches)
     assert rec["settings"]["recipe"]["edge_patches"] == shipped_edge
     assert rec["steps"]["edge_patches"]["headline"]["vertex_threshold_used"] == 0.0  # the fallback, recorded
     assert rec["settings"]["recipe"]["vertex_train"]["epochs"] == 1 and rec["preset"]["vertex"]["n_points"] == 128
@@ -153,7 +153,7 @@ def test_interrupted_training_resumes_from_its_checkpoint(smoke_run, source, tmp
     out = smoke_run[0]
     (out / "steps" / "vertex_train.json").unlink()
     last = (out / "vertex" / "checkpoints" / "last.safetensors").stat().st_mtime_ns
-    settings = retrain.settings_from(retrain.RECIPES["shipped"], retrain.Sources(
+    settings = retrain.settings_from(retrain.RECIPES["colmap"], retrain.Sources(
         str(source), "train", None, "validation"), "cpu", epochs=1, batch_size=16)
     run = retrain.Run(settings, out, progress=False)
     assert retrain.step_vertex_train(run)["epochs"] == 1

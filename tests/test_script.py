@@ -83,11 +83,12 @@ def test_readme_first_command_twice(tmp_path):
     set is made once, each run predicts and scores its 8 scenes, and the submission lands beside
     the set, not in it (where the next run read it as 8 more, unreadable, rows)."""
     env = {**os.environ, "S23DR_CACHE": str(tmp_path / "cache")}
+    shipped = json.loads((SCRIPT.parent / "weights" / "entry.json").read_text())["method"]  # the entry it runs
     for attempt in range(2):
         proc = subprocess.run([sys.executable, str(SCRIPT)], capture_output=True, text=True, timeout=600,
                               cwd=tmp_path, env=env)
         assert proc.returncode == 0, proc.stderr[-3000:]
-        line = next(l for l in proc.stdout.splitlines() if l.startswith("pointnet-tuned"))
+        line = next(l for l in proc.stdout.splitlines() if l.split() and l.split()[0] == shipped)
         assert line.split()[1] == "8", proc.stdout
         assert "could not be read" not in proc.stderr
     (folder,) = [p for p in (tmp_path / "cache").iterdir() if p.is_dir()]

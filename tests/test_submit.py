@@ -16,6 +16,8 @@ from s23dr.submit.build import BuildError, build, entry_modules
 from s23dr.submit.check import CheckConfig, check
 
 REPO = Path(__file__).resolve().parents[1]
+#: the method the shipped weights/entry.json names: what the lean repo runs
+SHIPPED = json.loads((REPO / "weights" / "entry.json").read_text())["method"]
 SIZE = (256, 192)
 DEV_ONLY_FILES = ("s23dr/synth/__init__.py", "s23dr/evaluate/__init__.py", "s23dr/sweep.py", "s23dr/viz.py", "s23dr/pointnet/train.py",
                   "s23dr/pointnet/retrain.py", "s23dr/pointnet/dataset_gen.py", "handcrafted_baseline/tune.py",
@@ -102,7 +104,7 @@ def test_check_runs_the_lean_repo_as_the_harness_does(lean, data, tmp_path, vari
     assert "the harness's LD_PRELOAD shim" in text and "no connect() attempted" in text
     assert f"file: {name}, 4 rows, columns order_id, wf_vertices, wf_edges, wf_classifications" in text
     assert [r["part"] for r in rep.rows] == ["public", "public", "private", "private"]
-    assert all(r["method"] == "pointnet-tuned" for r in rep.rows)
+    assert all(r["method"] == SHIPPED for r in rep.rows)
     assert rep.scores["n"] == 4 and 0 < rep.scores["hss"] <= 1
     params = json.loads((tmp_path / "w" / "model" / "params.json").read_text())
     assert params["submission_filenames"] == [name] and params["output_path"] == str(tmp_path / "w" / "model")
@@ -170,7 +172,7 @@ def test_wheels_make_the_repo_run_in_a_bare_interpreter(with_wheels, data, tmp_p
     assert "a fresh bare environment" in text and "no connect() attempted" in text
     installed = next(l for l in rep.lines if l.startswith("packages: installing"))
     assert "pycolmap" in installed and "(pip --no-index: no network)" in installed
-    assert all(r["method"] == "pointnet-tuned" for r in rep.rows) and rep.scores["n"] == 4
+    assert all(r["method"] == SHIPPED for r in rep.rows) and rep.scores["n"] == 4
 
 
 @pytest.mark.slow

@@ -398,7 +398,7 @@ def _tuned() -> PointNetPipeline:
                     fallback=SPARSE_FALLBACK)
 
 
-#: the Stage-1 route of the ``pointnet-fused*`` methods (issue 19): the shipped Stage 1 and line ends
+#: the Stage-1 route of the ``pointnet-fused*`` methods (issue 19): the COLMAP entry's Stage 1 and line ends
 #: over the cloud fused with aligned depth (stage1.ROUTES, docs/RESULTS.md §9); their nets read the point-source flag
 FUSED_ROUTE = "fused-lines"
 

@@ -8,7 +8,11 @@
     python script.py --weights runs/NAME/weights                   # run the result as the entry
 
 A recipe (``RECIPES``, hloc ``confs`` style) is a frozen ``Recipe``: every setting of every
-step. ``shipped`` holds the commands that made today's ``weights/`` (docs/RESULTS.md §4):
+step. ``fused`` (the default, ``DEFAULT_RECIPE``) made today's ``weights/``: ``colmap``'s steps over
+the Stage-1 route ``fused-lines`` (depth fused into the cloud's holes, line ends beside the dots;
+issue 19, docs/RESULTS.md §9), the point-source flag a feature of both nets, the sweep over
+``pointnet-fused-mv``, the entry ``pointnet-fused-tuned``. ``colmap`` holds the commands that made
+the COLMAP-only entry before it (``weights/colmap``, docs/RESULTS.md §4):
 
 1. ``vertex_patches``: ``dataset_gen vertex``: patches around every Stage-1 candidate;
 2. ``vertex_train``:   ``train vertex``, 20 epochs, the last 10 % of the patches for validation;
@@ -111,9 +115,9 @@ class TuneStep:
 
 @dataclass(frozen=True)
 class Recipe:
-    """Every setting of the entry's training, step by step (defaults: the shipped entry)."""
+    """Every setting of the entry's training, step by step (defaults: the COLMAP-only entry's, ``colmap``)."""
 
-    name: str = "shipped"
+    name: str = "colmap"
     config: str = "cpu"  # train.py preset (CONFIGS); the command line picks paper on a GPU
     #: points written per patch: at least this many, and at least the net's ``n_points``
     patch_points: int = 256
@@ -124,13 +128,13 @@ class Recipe:
     tune: TuneStep = TuneStep()
     entry_method: str = "pointnet-tuned"
     #: the Stage-1 route of both patch steps (a key of ``stage1.ROUTES``; issue 19)
-    stage1: str = "shipped"
+    stage1: str = "colmap"
     #: the point-source flag as a VertexNet channel (the EdgeNet's: ``edge_features`` ``..._source``)
     source_flag: bool = False
 
 
 RECIPES: dict[str, Recipe] = {
-    "shipped": Recipe(),
+    "colmap": Recipe(),
     #: the whole recipe on a few scenes in minutes (README): one epoch, small batches, the edge
     #: patches over every candidate (a VertexNet of one epoch on a few scenes keeps none at 0.5),
     #: a coarse threshold grid. Its entry runs; it is not meant to score.
@@ -145,6 +149,9 @@ RECIPES: dict[str, Recipe] = {
                     edge_train=TrainStep(edge_features="xyz_rgb_gestalt_source"),
                     tune=TuneStep(method="pointnet-fused-mv"), entry_method="pointnet-fused-tuned"),
 }
+
+#: the recipe of the shipped ``weights/`` (what ``--recipe`` defaults to)
+DEFAULT_RECIPE = "fused"
 
 
 class StepError(RuntimeError):
@@ -612,7 +619,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tune-data", help="source of the tune rows (default: --data)")
     ap.add_argument("--tune-split", help="split to tune the thresholds on (e.g. validation)")
     ap.add_argument("--out", required=True, type=Path, help="run folder; the entry lands in OUT/weights")
-    ap.add_argument("--recipe", default="shipped", choices=sorted(RECIPES))
+    ap.add_argument("--recipe", default=DEFAULT_RECIPE, choices=sorted(RECIPES),
+                    help=f"the steps' settings (default {DEFAULT_RECIPE}: the shipped entry's)")
     ap.add_argument("--config", choices=sorted(CONFIGS), help="net sizes (default: paper on a GPU, else the recipe's)")
     ap.add_argument("--epochs", type=int, help="epochs of both trainings (smoke runs)")
     ap.add_argument("--limit", type=int, help="samples per split (smoke runs)")

@@ -7,13 +7,14 @@ holes (``fusion.FusionConfig``). ``ROUTES`` names the settings the ablation meas
 
 - ``paper``: the paper's Stage 1 (COLMAP clusters under the Gestalt dots, dilation, 0.5 m
   regrouping, overlap merging);
-- ``shipped``: the paper's plus the depth fallback (``candidates.RECOMMENDED``), today's entry;
-- ``fused``: ``shipped`` over the cloud fused with depth aligned by a robust scale and shift;
+- ``colmap``: the paper's plus the depth fallback (``candidates.RECOMMENDED``) on the COLMAP cloud: the
+  route of the COLMAP-only entry (``weights/colmap``; called ``shipped`` until that entry was replaced);
+- ``fused``: ``colmap`` over the cloud fused with depth aligned by a robust scale and shift;
 - ``fused-scale`` / ``fused-plane``: the same with the scale-only (median ratio) fit, or with a
   low-order (plane over the image) correction on top of scale and shift;
 - ``paper-fused``: the paper's Stage 1 over the fused cloud, without the depth fallback;
 - ``fused-lines``: ``fused`` with the line-end blobs (``lines.py``) beside the dots: the route
-  of the ``fused`` retrain recipe and the ``pointnet-fused*`` methods.
+  of the ``fused`` retrain recipe and the ``pointnet-fused*`` methods: the shipped entry's.
 
 ``run_stage1(scene, cfg)`` returns the scene the later stages read (fused or not) and its
 candidates.
@@ -38,7 +39,7 @@ class Stage1Config:
 
 ROUTES: dict[str, Stage1Config] = {
     "paper": Stage1Config(),
-    "shipped": Stage1Config(RECOMMENDED),
+    "colmap": Stage1Config(RECOMMENDED),
     "fused": Stage1Config(RECOMMENDED, FusionConfig()),
     "fused-scale": Stage1Config(RECOMMENDED, FusionConfig(fit="scale")),
     "fused-plane": Stage1Config(RECOMMENDED, FusionConfig(fit="plane")),
