@@ -53,6 +53,7 @@ from ..sample import Scene, View
 from .gestalt import _IMAGE_CACHE, blob_depths, blob_stats, colour_blobs, colour_mask, gestalt_classes  # noqa: F401
 # (re-exported: the class-image helpers lived here before gestalt.py; tests/test_fast_paths.py reads them here)
 from .lines import LineEndConfig, line_end_blobs
+from .lines3d import Lines3DConfig, line_candidates
 
 log = logging.getLogger(__name__)
 
@@ -80,11 +81,14 @@ class CandidateConfig:
     #: line ends (lines.py, not in the paper): junctions of Gestalt edge strokes away from the dots
     #: are blobs of one more class, ``line_end`` (the last column of ``class_votes``); None = off
     line_ends: LineEndConfig | None = None
+    #: lines triangulated across views (lines3d.py, not in the paper): candidates at the ends and
+    #: crossings of 3D roof edges, voting in the ``line_end`` column; None = off
+    lines3d: Lines3DConfig | None = None
 
     @property
     def n_classes(self) -> int:
         """Columns of ``Candidates.class_votes``: the vertex classes (and ``line_end``)."""
-        return len(self.vertex_classes) + int(self.line_ends is not None)
+        return len(self.vertex_classes) + int(self.line_ends is not None or self.lines3d is not None)
 
 
 #: the configuration the pipeline and the training data use: the paper's plus the depth fallback
@@ -331,6 +335,19 @@ def depth_candidates(lifted: Lifted, existing: np.ndarray, cfg: CandidateConfig,
                       n_views[ok].astype(np.int64), np.ones(k, dtype=bool))
 
 
+def _line_candidates(scene: Scene, existing: np.ndarray, cfg: Lines3DConfig, n_classes: int) -> Candidates:
+    """``lines3d.line_candidates`` as ``Candidates``: one ``line_end`` vote (the last column) each."""
+    centres, members, views = line_candidates(scene, existing, cfg)
+    k = len(centres)
+    if k == 0:
+        return Candidates.empty(n_classes)
+    sizes = np.array([len(m) for m in members], np.int64)
+    votes = np.zeros((k, n_classes), np.int64)
+    votes[:, -1] = 1
+    return Candidates(centres, np.concatenate(members).astype(np.int64), np.concatenate([[0], np.cumsum(sizes)]),
+                      votes, views.astype(np.int64), np.zeros(k, dtype=bool))
+
+
 def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
     """Candidates of ``a`` then ``b``."""
     return Candidates(
@@ -413,6 +430,8 @@ def find_candidates(scene: Scene, cfg: CandidateConfig = CandidateConfig()) -> C
     if lifted is not None:
         extra = depth_candidates(Lifted.concat(lifted), cands.centers, cfg, n_classes)
         cands = concat_candidates(cands, extra)
+    if cfg.lines3d is not None:
+        cands = concat_candidates(cands, _line_candidates(scene, cands.centers, cfg.lines3d, n_classes))
     log.debug("scene %s: %d clusters -> %d candidates (%d from depth)", scene.order_id, len(clusters), len(cands),
               int(cands.from_depth.sum()))
     return cands

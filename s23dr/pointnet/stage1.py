@@ -13,7 +13,10 @@ holes (``fusion.FusionConfig``). ``ROUTES`` names the settings the ablation meas
   low-order (plane over the image) correction on top of scale and shift;
 - ``paper-fused``: the paper's Stage 1 over the fused cloud, without the depth fallback;
 - ``fused-lines``: ``fused`` with the line-end blobs (``lines.py``) beside the dots: the route
-  of the ``fused`` retrain recipe and the ``pointnet-fused*`` methods.
+  of the ``fused`` retrain recipe and the ``pointnet-fused*`` methods;
+- ``fused-3d``: ``fused`` plus the ends and crossings of the Gestalt edge strokes lifted to 3D
+  and merged across views (``lines3d.py``; at most 15 per scene);
+- ``fused-lines3d``: ``fused-lines`` plus the same, at most 5 per scene.
 
 ``run_stage1(scene, cfg)`` returns the scene the later stages read (fused or not) and its
 candidates.
@@ -26,6 +29,7 @@ from ..sample import Scene
 from .candidates import RECOMMENDED, CandidateConfig, Candidates, find_candidates
 from .fusion import FusionConfig, fuse
 from .lines import LineEndConfig
+from .lines3d import Lines3DConfig
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,9 @@ ROUTES: dict[str, Stage1Config] = {
     "fused-plane": Stage1Config(RECOMMENDED, FusionConfig(fit="plane")),
     "paper-fused": Stage1Config(CandidateConfig(), FusionConfig()),
     "fused-lines": Stage1Config(replace(RECOMMENDED, line_ends=LineEndConfig()), FusionConfig()),
+    "fused-3d": Stage1Config(replace(RECOMMENDED, lines3d=Lines3DConfig()), FusionConfig()),
+    "fused-lines3d": Stage1Config(replace(RECOMMENDED, line_ends=LineEndConfig(),
+                                          lines3d=Lines3DConfig(max_new=5, confirm_px=10.0)), FusionConfig()),
 }
 
 
