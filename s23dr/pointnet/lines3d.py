@@ -5,9 +5,10 @@ dot, and their 3D lines reach corners where COLMAP has no point. Per view:
 
 1. **strokes**: each 8-connected component of an edge class of at least ``min_stroke_px`` pixels
    (at 1024 px width, found on the class image subsampled to about ``work_width``), split at its
-   bends Douglas-Peucker style (the pixel farthest from the chord between the two extreme pixels
-   along the principal axis, when farther than ``split_px``; at most ``max_depth`` levels), each
-   part a 2D segment from its extreme pixels along its own principal axis. An end within
+   bends Douglas-Peucker style (at the pixel farthest from the chord between its tips, the pixel
+   farthest from its centre and the one farthest from that, when farther than ``split_px`` plus
+   half the stroke's width, its pixels over the chord's length; at most ``max_depth`` levels),
+   each part a 2D segment from its extreme pixels along its own principal axis. An end within
    ``border_px`` of the image border is flagged (the edge leaves the picture there);
 2. **depth along the stroke**: the camera depths ``z`` at positions ``s`` along the segment of the
    (fused) points the view observes that project within ``support_px`` of it, and with
@@ -144,14 +145,16 @@ def _split(p: np.ndarray, tol: float, min_px: int, depth: int) -> list[tuple[np.
     s = q @ u
     a, b = m + u * s.min(), m + u * s.max()
     if depth > 0 and len(p) >= 2 * min_px:
-        ab = b - a
+        ta = p[np.argmax(((p - m) ** 2).sum(axis=1))]  # the tips: the pixel farthest from the centre,
+        tb = p[np.argmax(((p - ta) ** 2).sum(axis=1))]  # and the one farthest from it
+        ab = tb - ta
         L = np.linalg.norm(ab)
         if L > 0:
-            d = np.abs((p[:, 0] - a[0]) * ab[1] - (p[:, 1] - a[1]) * ab[0]) / L
+            d = np.abs((p[:, 0] - ta[0]) * ab[1] - (p[:, 1] - ta[1]) * ab[0]) / L
             k = int(np.argmax(d))
-            if d[k] > tol:
+            if d[k] > tol + 0.5 * len(p) / L:  # beyond the tolerance and half the stroke's width
                 c = p[k]
-                near_ac = _seg_dist(p, a, c) <= _seg_dist(p, c, b)
+                near_ac = _seg_dist(p, ta, c) <= _seg_dist(p, c, tb)
                 out: list[tuple[np.ndarray, np.ndarray]] = []
                 for part in (p[near_ac], p[~near_ac]):
                     if len(part) >= min_px:
