@@ -216,3 +216,14 @@ def test_tta_benchmark_scores_what_predict_gives(synth_row):
         wf = method.predict(scene)
         assert got == pytest.approx(tuple(hss(wf.vertices, wf.edges, scene.gt.vertices, scene.gt.edges)), abs=1e-12)
     assert res[FUSED_TTA_ROTATIONS]["agree"] == [1.0, 1.0] and len(res[1]["seconds"]) == 2
+
+
+def test_every_route_config_round_trips_through_json():
+    """``config.from_dict`` rebuilds the nested optional configs (line ends, fusion, 3D lines) of every route."""
+    import json
+
+    from s23dr.pointnet.config import from_dict, to_dict
+    from s23dr.pointnet.stage1 import Stage1Config
+
+    for name, route in ROUTES.items():
+        assert from_dict(Stage1Config, json.loads(json.dumps(to_dict(route)))) == route, name

@@ -181,6 +181,14 @@ def to_dict(conf: Any) -> dict[str, Any]:
     return dataclasses.asdict(conf)
 
 
+def _dataclass_of(hint: Any) -> type | None:
+    """The dataclass a field's type hint names: itself, or the one dataclass of a union (``X | None``)."""
+    if dataclasses.is_dataclass(hint):
+        return hint
+    found = [a for a in typing.get_args(hint) if dataclasses.is_dataclass(a)]
+    return found[0] if len(found) == 1 else None
+
+
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
     """Rebuild config ``cls`` from ``to_dict`` output (lists -> tuples, nested dataclasses); unknown keys fail."""
     hints = typing.get_type_hints(cls)
@@ -190,8 +198,8 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
         raise ValueError(f"unknown {cls.__name__} fields: {sorted(unknown)}")
     kwargs = {}
     for name, value in data.items():
-        hint = hints[name]
-        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+        hint = _dataclass_of(hints[name])
+        if hint is not None and isinstance(value, dict):
             value = from_dict(hint, value)
         elif isinstance(value, list):
             value = tuple(value)
