@@ -116,6 +116,12 @@ class PipelineConfig:
     pairs: PairConfig = field(default_factory=PairConfig)
 
 
+def sigmoid(logit: np.ndarray) -> np.ndarray:
+    """The nets' probabilities: ``1 / (1 + exp(-logit))``, the logits clipped to +-60 first (the same
+    values for every real logit, and no overflow warning from a broken device's huge ones)."""
+    return 1.0 / (1.0 + np.exp(-np.clip(logit, -60.0, 60.0)))
+
+
 def tta_rotation_matrices(n: int) -> np.ndarray:
     """(n, 3, 3) float32 turns by ``2 pi k / n`` about +z, k = 0 .. n-1 (the test-time rotations)."""
     a = 2 * np.pi * np.arange(n) / n
@@ -213,7 +219,7 @@ class PointNetPipeline:
             xyz += ctx.from_frame(np.clip(offset, -cfg.max_offset, cfg.max_offset))
         if cfg.multiview is not None:
             xyz = triangulate(ctx.scene, xyz, cfg.multiview)[0]
-        return xyz, 1.0 / (1.0 + np.exp(-logit))
+        return xyz, sigmoid(logit)
 
     def vertex_outputs(self, net, patches) -> tuple[np.ndarray, np.ndarray]:
         """VertexNet offsets (K, 3) and logits (K,), averaged over ``tta_rotations`` turns about +z.
@@ -243,7 +249,7 @@ class PointNetPipeline:
         patches = edge_patches(ctx, vertices[props.pairs[:, 0]], vertices[props.pairs[:, 1]], patch_cfg, rng,
                                n_points=net.conf.n_points)
         (logit,) = self._run(net, patches.points, patches.n_valid)
-        return 1.0 / (1.0 + np.exp(-logit))
+        return sigmoid(logit)
 
     def kept(self, prob: np.ndarray, vertex_threshold: float) -> np.ndarray:
         """Which refined candidates are vertices (all of them without the vertex classifier)."""
