@@ -134,32 +134,49 @@ class SceneContext:
         return (np.asarray(self.scene.points.rgb, dtype=np.float32) / 127.5 - 1.0).reshape(-1, 3)
 
     @cached_property
-    def labels(self) -> tuple[np.ndarray, np.ndarray]:
-        """Majority vote over views: ADE house flag (N,) bool and Gestalt class index (N,) (-1 none)."""
+    def view_pixels(self) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """Per view that sees any: (view index, point indices, integer pixels (k, 2) x, y) of the points
+        it labels: those it observes (its COLMAP tracks), and the points no view observes that project into it."""
         n = len(self.xyz)
-        n_cls = len(GESTALT_NAMES)
-        votes = np.zeros(n * n_cls, dtype=np.int32)
-        house = np.zeros(n, dtype=np.int32)
-        seen = np.zeros(n, dtype=np.int32)
         observed = np.zeros(n, dtype=bool)
         for view in self.scene.views:
             observed[np.asarray(view.point_idx, dtype=np.int64)] = True
         extra = np.flatnonzero(~observed)  # unobserved points: every view they project into
-        for view in self.scene.views:
+        out = []
+        for vi, view in enumerate(self.scene.views):
             idx = np.asarray(view.point_idx, dtype=np.int64)
             idx = np.concatenate([idx, extra]) if len(extra) else idx
             if len(idx) == 0:
                 continue
             uv, z = view.colmap.project(self.xyz[idx])
             ok = view.colmap.in_image(uv, z) & np.isfinite(uv).all(axis=1)
-            idx, px = idx[ok], np.floor(uv[ok]).astype(np.int64)
+            out.append((vi, idx[ok], np.floor(uv[ok]).astype(np.int64)))
+        return out
+
+    @cached_property
+    def label_votes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per point: Gestalt class votes (N, len(GESTALT_NAMES)) int32, ADE house votes (N,) and views (N,)
+        that labelled it (``view_pixels``)."""
+        n = len(self.xyz)
+        n_cls = len(GESTALT_NAMES)
+        votes = np.zeros(n * n_cls, dtype=np.int32)
+        house = np.zeros(n, dtype=np.int32)
+        seen = np.zeros(n, dtype=np.int32)
+        for vi, idx, px in self.view_pixels:
+            view = self.scene.views[vi]
             g = gestalt_index(_pack(view.gestalt[px[:, 1], px[:, 0]]))
             a = _pack(view.ade[px[:, 1], px[:, 0]])
             good = g >= 0
             votes += np.bincount(idx[good] * n_cls + g[good], minlength=n * n_cls).astype(np.int32)
             house[idx] += np.isin(a, _HOUSE_KEYS)
             seen[idx] += 1
-        votes = votes.reshape(n, n_cls)
+        return votes.reshape(n, n_cls), house, seen
+
+    @cached_property
+    def labels(self) -> tuple[np.ndarray, np.ndarray]:
+        """Majority vote over views: ADE house flag (N,) bool and Gestalt class index (N,) (-1 none)."""
+        votes, house, seen = self.label_votes
+        n = len(self.xyz)
         cls = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), -1) if n else np.zeros(0, np.int64)
         return 2 * house > seen, cls
 
