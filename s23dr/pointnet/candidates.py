@@ -36,6 +36,10 @@ within 1 m of a GT vertex.
 Line ends (``line_ends``, not in the paper, issue 19): the ends of the Gestalt edge strokes
 (``lines.py``) are blobs of one more class, clustered like the dots. With the cloud fused with
 aligned depth (``fusion.py``) the two are the ``fused-lines`` route of ``stage1.py``.
+
+Vote candidates (``vote``, not in the paper, issue 19): a per-point net over the (fused) cloud votes
+for the nearest vertex; clusters of the votes farther than a clearance from the other candidates are
+added last (``vote/``; the ``fused-vote`` routes).
 """
 from __future__ import annotations
 
@@ -54,6 +58,7 @@ from .gestalt import _IMAGE_CACHE, blob_depths, blob_stats, colour_blobs, colour
 # (re-exported: the class-image helpers lived here before gestalt.py; tests/test_fast_paths.py reads them here)
 from .lines import LineEndConfig, line_end_blobs
 from .lines3d import Lines3DConfig, line_candidates
+from .vote.config import VoteConfig
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +89,9 @@ class CandidateConfig:
     #: lines triangulated across views (lines3d.py, not in the paper): candidates at the ends and
     #: crossings of 3D roof edges, voting in the ``line_end`` column; None = off
     lines3d: Lines3DConfig | None = None
+    #: a learned Stage 1 (vote/, not in the paper): clusters of the vote net's per-point votes for the
+    #: nearest vertex, away from the other candidates; no class votes (they come from no blob); None = off
+    vote: VoteConfig | None = None
 
     @property
     def n_classes(self) -> int:
@@ -348,6 +356,20 @@ def _line_candidates(scene: Scene, existing: np.ndarray, cfg: Lines3DConfig, n_c
                       votes, views.astype(np.int64), np.zeros(k, dtype=bool))
 
 
+def _vote_candidates(scene: Scene, existing: np.ndarray, cfg: VoteConfig, n_classes: int) -> Candidates:
+    """``vote.infer.vote_candidates`` as ``Candidates``: member points within ``member_radius``, no class votes."""
+    from .vote.infer import vote_candidates
+
+    centres, members, _score = vote_candidates(scene, existing, cfg)
+    k = len(centres)
+    if k == 0:
+        return Candidates.empty(n_classes)
+    sizes = np.array([len(m) for m in members], np.int64)
+    flat = np.concatenate(members).astype(np.int64) if k else np.zeros(0, np.int64)
+    return Candidates(centres, flat, np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+                      np.zeros((k, n_classes), np.int64), np.zeros(k, np.int64), np.zeros(k, dtype=bool))
+
+
 def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
     """Candidates of ``a`` then ``b``; class votes of fewer columns (e.g. no ``line_end``) are padded with zeros."""
     width = max(a.class_votes.shape[1], b.class_votes.shape[1])
@@ -434,6 +456,8 @@ def find_candidates(scene: Scene, cfg: CandidateConfig = CandidateConfig()) -> C
         cands = concat_candidates(cands, extra)
     if cfg.lines3d is not None:
         cands = concat_candidates(cands, _line_candidates(scene, cands.centers, cfg.lines3d, n_classes))
+    if cfg.vote is not None:
+        cands = concat_candidates(cands, _vote_candidates(scene, cands.centers, cfg.vote, n_classes))
     log.debug("scene %s: %d clusters -> %d candidates (%d from depth)", scene.order_id, len(clusters), len(cands),
               int(cands.from_depth.sum()))
     return cands
