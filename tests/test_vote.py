@@ -154,7 +154,18 @@ def test_find_candidates_appends_the_vote_candidates_last(tmp_path):
     assert cands.class_votes.shape == (len(cands), base_cfg.n_classes)
     assert (cands.class_votes[len(base):] == 0).all() and not cands.from_depth[len(base):].any()
     d = np.linalg.norm(cands.centers[len(base):, None] - base.centers[None], axis=2).min(axis=1)
-    assert (d > 1.0).all()  # clearance
+    assert (d > VoteConfig().clearance).all()  # clearance
+
+
+def test_the_vote_routes_run_on_the_shipped_net_and_only_add_candidates():
+    assert all(r.candidates.vote is None for n, r in ROUTES.items() if not n.endswith("-vote"))
+    assert load_vote_net(VoteConfig().weights).conf.in_channels == N_CHANNELS
+    scene = tiny_scene("2026")
+    for base in ("fused", "fused-lines", "fused-3d"):
+        _, plain = run_stage1(scene, ROUTES[base])
+        _, voted = run_stage1(scene, ROUTES[f"{base}-vote"])
+        assert len(voted) - len(plain) <= ROUTES[f"{base}-vote"].candidates.vote.max_new
+        np.testing.assert_array_equal(voted.centers[: len(plain)], plain.centers)
 
 
 def test_voxel_pick_keeps_every_point_at_size_zero():

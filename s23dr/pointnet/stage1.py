@@ -17,7 +17,10 @@ holes (``fusion.FusionConfig``). ``ROUTES`` names the settings the ablation meas
   of the ``fused`` retrain recipe and the ``pointnet-fused*`` methods: the shipped entry's;
 - ``fused-3d``: ``fused`` plus the ends and crossings of the Gestalt edge strokes lifted to 3D
   and merged across views (``lines3d.py``; at most 15 per scene);
-- ``fused-lines3d``: ``fused-lines`` plus the same, at most 5 per scene.
+- ``fused-lines3d``: ``fused-lines`` plus the same, at most 5 per scene;
+- ``fused-vote`` / ``fused-lines-vote`` / ``fused-3d-vote``: ``fused`` / ``fused-lines`` / ``fused-3d``
+  plus the learned vote candidates (``vote/``, ``weights/vote/vote_net``; docs/notes_vote.md). In
+  no entry.
 
 ``run_stage1(scene, cfg)`` returns the scene the later stages read (fused or not) and its
 candidates.
@@ -31,6 +34,10 @@ from .candidates import RECOMMENDED, CandidateConfig, Candidates, find_candidate
 from .fusion import FusionConfig, fuse
 from .lines import LineEndConfig
 from .lines3d import Lines3DConfig
+from .vote.config import VoteConfig
+
+#: the vote candidates of the vote routes (thresholds chosen on held-out training scenes, docs/notes_vote.md)
+VOTE = VoteConfig()
 
 
 @dataclass(frozen=True)
@@ -52,6 +59,9 @@ ROUTES: dict[str, Stage1Config] = {
     "fused-3d": Stage1Config(replace(RECOMMENDED, lines3d=Lines3DConfig()), FusionConfig()),
     "fused-lines3d": Stage1Config(replace(RECOMMENDED, line_ends=LineEndConfig(),
                                           lines3d=Lines3DConfig(max_new=5, confirm_px=10.0)), FusionConfig()),
+    "fused-vote": Stage1Config(replace(RECOMMENDED, vote=VOTE), FusionConfig()),
+    "fused-lines-vote": Stage1Config(replace(RECOMMENDED, line_ends=LineEndConfig(), vote=VOTE), FusionConfig()),
+    "fused-3d-vote": Stage1Config(replace(RECOMMENDED, lines3d=Lines3DConfig(), vote=VOTE), FusionConfig()),
 }
 
 

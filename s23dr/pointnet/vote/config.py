@@ -11,15 +11,16 @@ DEFAULT_WEIGHTS = "vote/vote_net"
 @dataclass(frozen=True)
 class VoteConfig:
     """Learned Stage-1 candidates (``infer.vote_candidates``); the thresholds were chosen on held-out
-    training scenes (``train.py --tune``, docs/notes_vote.md)."""
+    training scenes (``train.py`` ``tune``: the best recall@1m of ``fused-lines`` + votes within 1.8x its
+    candidates, docs/notes_vote.md)."""
 
     #: the net's stem (``.safetensors`` + ``.json``): a path, or one relative to ``weights/``
     weights: str = DEFAULT_WEIGHTS
-    min_objectness: float = 0.5  # points below this objectness cast no vote
+    min_objectness: float = 0.2  # points below this objectness cast no vote
     radius: float = 0.5  # m: a cluster is the votes within this radius of a density peak
-    min_score: float = 3.0  # summed objectness a cluster needs
-    clearance: float = 1.0  # m: clusters this close to an existing candidate are dropped
-    max_new: int = 15  # at most this many vote candidates per scene (the best scores)
+    min_score: float = 0.5  # summed objectness a cluster needs
+    clearance: float = 0.8  # m: clusters this close to an existing candidate are dropped
+    max_new: int = 40  # at most this many vote candidates per scene (the best scores)
     member_radius: float = 0.5  # m: a candidate's member points (the patches' candidate flag)
 
 

@@ -215,6 +215,9 @@ def _nearest(cands: np.ndarray, gt: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- command line
 
+DEFAULT_GRID = {"min_objectness": [0.3, 0.5, 0.7], "min_score": [1.0, 2.0, 4.0, 8.0], "max_new": [10, 20, 30, 40, 60]}
+
+
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point (module docstring)."""
     ap = argparse.ArgumentParser(prog="python -m s23dr.pointnet.vote", description=__doc__,
@@ -232,11 +235,13 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--out", type=Path, required=True, help="weights stem")
     t.add_argument("--epochs", type=int, default=VoteTrainConfig().epochs)
     t.add_argument("--width", type=int, default=VoteNetConfig().width)
+    t.add_argument("--max-points", type=int, default=VoteTrainConfig().max_points)
     u = sub.add_parser("tune", help="recall of base + vote candidates over a grid, on a held-out cache")
     u.add_argument("--cache", type=Path, required=True)
     u.add_argument("--weights", required=True)
     u.add_argument("--base", default="fused-lines")
     u.add_argument("--json", type=Path)
+    u.add_argument("--grid", type=json.loads, default=DEFAULT_GRID, help="JSON: VoteConfig field -> values")
     for p in (c, t, u):
         p.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
@@ -250,12 +255,10 @@ def main(argv: list[str] | None = None) -> None:
         log.info("training on %d scenes (%d points), validating on %d", len(tr), sum(len(s["xyz"]) for s in tr), len(va))
         voxel = json.loads((args.cache / "cache.json").read_text())["voxel"]
         res = train(tr, va, args.out, VoteNetConfig(in_channels=N_CHANNELS, width=args.width, voxel=voxel),
-                    replace(VoteTrainConfig(), epochs=args.epochs))
+                    replace(VoteTrainConfig(), epochs=args.epochs, max_points=args.max_points))
         log.info("best val loss %.4f after %.0f s; saved %s", res["best_val_loss"], res["seconds"], args.out)
     else:
-        grid = {"min_objectness": [0.3, 0.5, 0.7], "min_score": [1.0, 2.0, 4.0, 8.0],
-                "max_new": [10, 20, 30, 40, 60]}
-        rows = tune(load_cache(args.cache), load_vote_net(args.weights), args.base, grid)
+        rows = tune(load_cache(args.cache), load_vote_net(args.weights), args.base, args.grid)
         for r in rows:
             log.info("%s: recall@1m %.3f @0.5m %.3f, %.1f cands/scene (%.1f new)", r["setting"], r["recall"],
                      r["recall_05m"], r["cands"], r["new"])
