@@ -343,17 +343,24 @@ def depth_candidates(lifted: Lifted, existing: np.ndarray, cfg: CandidateConfig,
                       n_views[ok].astype(np.int64), np.ones(k, dtype=bool))
 
 
-def _line_candidates(scene: Scene, existing: np.ndarray, cfg: Lines3DConfig, n_classes: int) -> Candidates:
-    """``lines3d.line_candidates`` as ``Candidates``: one ``line_end`` vote (the last column) each."""
-    centres, members, views = line_candidates(scene, existing, cfg)
+def _member_candidates(centres: np.ndarray, members: list[np.ndarray], votes: np.ndarray, views: np.ndarray,
+                       n_classes: int) -> Candidates:
+    """``Candidates`` (not from depth) of centres with their member point indices, class votes and view counts."""
     k = len(centres)
     if k == 0:
         return Candidates.empty(n_classes)
     sizes = np.array([len(m) for m in members], np.int64)
-    votes = np.zeros((k, n_classes), np.int64)
+    return Candidates(centres, np.concatenate(members).astype(np.int64),
+                      np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), votes,
+                      np.asarray(views, np.int64), np.zeros(k, dtype=bool))
+
+
+def _line_candidates(scene: Scene, existing: np.ndarray, cfg: Lines3DConfig, n_classes: int) -> Candidates:
+    """``lines3d.line_candidates`` as ``Candidates``: one ``line_end`` vote (the last column) each."""
+    centres, members, views = line_candidates(scene, existing, cfg)
+    votes = np.zeros((len(centres), n_classes), np.int64)
     votes[:, -1] = 1
-    return Candidates(centres, np.concatenate(members).astype(np.int64), np.concatenate([[0], np.cumsum(sizes)]),
-                      votes, views.astype(np.int64), np.zeros(k, dtype=bool))
+    return _member_candidates(centres, members, votes, views, n_classes)
 
 
 def _vote_candidates(scene: Scene, existing: np.ndarray, cfg: VoteConfig, n_classes: int) -> Candidates:
@@ -362,12 +369,7 @@ def _vote_candidates(scene: Scene, existing: np.ndarray, cfg: VoteConfig, n_clas
 
     centres, members, _score = vote_candidates(scene, existing, cfg)
     k = len(centres)
-    if k == 0:
-        return Candidates.empty(n_classes)
-    sizes = np.array([len(m) for m in members], np.int64)
-    flat = np.concatenate(members).astype(np.int64) if k else np.zeros(0, np.int64)
-    return Candidates(centres, flat, np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
-                      np.zeros((k, n_classes), np.int64), np.zeros(k, np.int64), np.zeros(k, dtype=bool))
+    return _member_candidates(centres, members, np.zeros((k, n_classes), np.int64), np.zeros(k, np.int64), n_classes)
 
 
 def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
