@@ -181,17 +181,52 @@ def test_fused_methods_use_the_route_and_fall_back_on_the_unfused_scene():
     assert get_method("pointnet-mv").cfg.fusion is None
 
 
-def test_fused_recipe_makes_patches_over_the_route_with_the_flag(tmp_path):
+def test_fused_methods_read_the_route_their_weights_were_trained_on(tmp_path):
+    """``entry.json``'s ``stage1`` (written by the recipe's package step) picks the fused methods' Stage 1."""
+    import json
+    import shutil
+
+    from s23dr.methods import DEFAULT_WEIGHTS, weights_folder
+
+    folder = tmp_path / "w"
+    shutil.copytree(DEFAULT_WEIGHTS, folder, ignore=shutil.ignore_patterns("colmap", "vote"))
+    entry = json.loads((folder / "entry.json").read_text())
+    for route in ("fused-3d", None, "no-such-route"):
+        (folder / "entry.json").write_text(json.dumps({**entry, "stage1": route}))
+        with weights_folder(folder):
+            if route == "no-such-route":
+                with pytest.raises(ValueError, match="no-such-route"):
+                    get_method("pointnet-fused-tuned")
+                continue
+            m = get_method("pointnet-fused-tuned")
+        want = ROUTES[route or "fused-lines"]
+        assert m.cfg.candidates == want.candidates and m.cfg.fusion == want.fusion
+    assert ROUTES["fused-3d"].candidates != ROUTES["fused-lines"].candidates
+
+
+@pytest.mark.parametrize("name", ["fused", "fused-3d"])
+def test_fused_recipe_makes_patches_over_the_route_with_the_flag(tmp_path, name):
+    import json
+    import shutil
+
+    from s23dr.methods import DEFAULT_WEIGHTS
     from s23dr.pointnet import retrain
 
-    recipe = retrain.RECIPES["fused"]
+    recipe = retrain.RECIPES[name]
     run = retrain.Run(retrain.Settings(recipe, retrain.Sources("x", "train", "y")), tmp_path)
     for kind in ("vertex", "edge"):
         gen = retrain._gen_config(run, kind)
         assert gen.fusion == ROUTES[recipe.stage1].fusion and gen.candidates == ROUTES[recipe.stage1].candidates
         assert gen.vertex_patch.source_flag and gen.vertex_patch.channels == VERTEX_CHANNELS + 1
     assert retrain._gen_config(run, "edge").edge_patch.features == "xyz_rgb_gestalt_source"
-    assert retrain.step_inputs(run.settings, 0)["stage1"] == "fused-lines"
+    assert retrain.step_inputs(run.settings, 0)["stage1"] == recipe.stage1
+    for kind, net in (("vertex", "vertex_net"), ("edge", "edge_net")):  # the package step records the route
+        (run.out / kind).mkdir(parents=True, exist_ok=True)
+        for suffix in (".safetensors", ".json"):
+            shutil.copyfile((DEFAULT_WEIGHTS / net).with_suffix(suffix), (run.out / kind / kind).with_suffix(suffix))
+    retrain.step_package(run)
+    entry = json.loads((run.weights / "entry.json").read_text())
+    assert entry["stage1"] == recipe.stage1 and entry["method"] == "pointnet-fused-tuned"
     shipped = retrain.Run(retrain.Settings(retrain.RECIPES["colmap"], retrain.Sources("x", "train", "y")), tmp_path)
     assert "stage1" not in retrain.step_inputs(shipped.settings, 0)  # the colmap recipe's markers are as before
     assert retrain._gen_config(shipped, "vertex").fusion is None

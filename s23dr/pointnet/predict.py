@@ -404,8 +404,9 @@ def _tuned() -> PointNetPipeline:
                     fallback=SPARSE_FALLBACK)
 
 
-#: the Stage-1 route of the ``pointnet-fused*`` methods (issue 19): the COLMAP entry's Stage 1 and line ends
-#: over the cloud fused with aligned depth (stage1.ROUTES, docs/RESULTS.md §9); their nets read the point-source flag
+#: the Stage-1 route of the ``pointnet-fused*`` methods where the weights folder's ``entry.json`` names none (issue
+#: 19): the COLMAP entry's Stage 1 and line ends over the cloud fused with aligned depth (stage1.ROUTES,
+#: docs/RESULTS.md §9); their nets read the point-source flag
 FUSED_ROUTE = "fused-lines"
 
 #: test-time turns of ``pointnet-fused-mv`` / ``-tuned``: 2, not 4, for the speed target (issue 19): on 60 tune
@@ -413,10 +414,24 @@ FUSED_ROUTE = "fused-lines"
 FUSED_TTA_ROTATIONS = 2
 
 
+def fused_route(weights: Path | None = None) -> str:
+    """The Stage-1 route the weights folder's nets were trained on: ``entry.json``'s ``stage1`` (written by the
+    retrain recipe's package step), else ``FUSED_ROUTE``. ``weights``: default ``methods.weights_dir()``."""
+    from ..methods import weights_dir
+    from .stage1 import ROUTES
+
+    entry = (weights if weights is not None else weights_dir()) / "entry.json"
+    route = json.loads(entry.read_text()).get("stage1") if entry.is_file() else None
+    route = route or FUSED_ROUTE
+    if route not in ROUTES:
+        raise ValueError(f"{entry} names the Stage-1 route {route!r}; known: {', '.join(ROUTES)}")
+    return route
+
+
 def _fused(name: str, **overrides) -> PointNetPipeline:
     from .stage1 import ROUTES
 
-    route = ROUTES[FUSED_ROUTE]
+    route = ROUTES[fused_route()]
     return pipeline(name, candidates=route.candidates, fusion=route.fusion, **overrides)
 
 

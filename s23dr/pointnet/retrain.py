@@ -149,6 +149,9 @@ RECIPES: dict[str, Recipe] = {
                     edge_train=TrainStep(edge_features="xyz_rgb_gestalt_source"),
                     tune=TuneStep(method="pointnet-fused-mv"), entry_method="pointnet-fused-tuned"),
 }
+# the same over the route with the Gestalt lines lifted to 3D and merged across views (lines3d.py): its corners
+# join the line-end candidates; the package step writes the route into entry.json, which the fused methods read
+RECIPES["fused-3d"] = dataclasses.replace(RECIPES["fused"], name="fused-3d", stage1="fused-3d")
 
 #: the recipe of the shipped ``weights/`` (what ``--recipe`` defaults to)
 DEFAULT_RECIPE = "fused"
@@ -365,6 +368,8 @@ def step_package(run: Run) -> dict[str, Any]:
     entry = {"method": recipe.entry_method,
              "why": f"retrained by python -m s23dr.pointnet.retrain (recipe {recipe.name}, config {recipe.config}) "
                     f"on {run.settings.sources.data} (split {run.settings.sources.split}); see recipe.json"}
+    if recipe.stage1 != Recipe.stage1:  # the route the nets were trained on (predict.fused_route reads it)
+        entry["stage1"] = recipe.stage1
     (folder / "entry.json").write_text(json.dumps(entry, indent=2))
     files.append("entry.json")
     return {"files": len(files), "fallback_copied": fallback.is_file()}
