@@ -223,3 +223,21 @@ def test_every_image_observes_points_and_tracks_have_two_views():
     sc = Scene.from_row(_scene(2, "2026").row)
     assert all(len(v.point_idx) > 0 for v in sc.views)
     assert sc.points.track_len.min() >= 2
+
+
+def test_the_command_writes_a_manifest_of_what_made_the_shards(tmp_path):
+    """``python -m s23dr.synth`` records its settings, the code and library versions; the readers skip it."""
+    import json
+    from importlib import metadata
+
+    from s23dr.data import iter_rows
+    from s23dr.synth.__main__ import MANIFEST, main
+
+    main(["--out", str(tmp_path), "--scenes", "2", "--seed", "3", "--variant", "2026", "--shard-size", "1",
+          "--image-size", "128", "96"])
+    doc = json.loads((tmp_path / MANIFEST).read_text())
+    assert doc["settings"]["scenes"] == 2 and doc["settings"]["variant"] == "2026"
+    assert doc["settings"]["shards"] == ["synth2026-00000.tar", "synth2026-00001.tar"]
+    assert doc["libraries"]["numpy"] == np.__version__ and doc["libraries"]["scipy"] == metadata.version("scipy")
+    assert set(doc["code_version"]) == {"describe", "commit"}
+    assert len(list(iter_rows(str(tmp_path)))) == 2

@@ -53,7 +53,6 @@ import logging
 import multiprocessing as mp
 import os
 import shutil
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -61,9 +60,10 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any, Callable
 
+from ..provenance import code_version, library_versions
+
 log = logging.getLogger("s23dr.pointnet.retrain")
 
-REPO = Path(__file__).resolve().parents[2]
 MARKERS = "steps"
 #: how long ranks wait at a barrier while rank 0 packages and tunes alone (the sweep's time grows
 #: with the tune split; the process group's default, 10 min for nccl, would cut a long one off)
@@ -532,18 +532,6 @@ def _fmt(v: Any) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
-def code_version() -> dict[str, str | None]:
-    """``git describe`` and the commit of the code, when it is a git checkout."""
-    def git(*args: str) -> str | None:
-        try:
-            return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10,
-                                  check=True).stdout.strip() or None
-        except (OSError, subprocess.SubprocessError):
-            return None
-
-    return {"describe": git("describe", "--always", "--dirty", "--tags"), "commit": git("rev-parse", "HEAD")}
-
-
 def write_recipe(run: Run) -> Path:
     """``weights/recipe.json``: every setting, the sources with splits and sample counts, code version, timings."""
     import torch
@@ -563,6 +551,7 @@ def write_recipe(run: Run) -> Path:
              "samples": head("tune").get("scenes")},
         ],
         "code_version": code_version(),
+        "libraries": library_versions(),
         "steps": {name: {k: m[k] for k in ("seconds", "headline", "world_size", "finished")} for name, m in markers.items()},
         "environment": {"python": sys.version.split()[0], "torch": torch.__version__, "world_size": run.world,
                         "device": run.device or ("cuda" if torch.cuda.is_available() else "cpu")},

@@ -79,7 +79,24 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     paths = generate(args.out, args.scenes, args.seed, args.variant,
                      tuple(args.image_size) if args.image_size else None, args.shard_size, args.workers)
-    log.info("done: %d shards", len(paths))
+    manifest = write_manifest(args.out, vars(args) | {"out": str(args.out), "shards": [p.name for p in paths]})
+    log.info("done: %d shards; %s", len(paths), manifest)
+
+
+MANIFEST = "synth_manifest.json"
+
+
+def write_manifest(out_dir: str | Path, settings: dict) -> Path:
+    """``OUT/synth_manifest.json``: the command's settings, the code version and the library versions that made
+    the shards (the data readers take only shard and parquet files, so it travels beside them unread)."""
+    import json
+
+    from ..provenance import code_version, library_versions
+
+    path = Path(out_dir) / MANIFEST
+    path.write_text(json.dumps({"settings": settings, "code_version": code_version(),
+                                "libraries": library_versions()}, indent=1))
+    return path
 
 
 if __name__ == "__main__":
