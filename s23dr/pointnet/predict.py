@@ -409,8 +409,8 @@ def _tuned() -> PointNetPipeline:
 #: docs/RESULTS.md §9); their nets read the point-source flag
 FUSED_ROUTE = "fused-lines"
 
-#: test-time turns of ``pointnet-fused-mv`` / ``-tuned``: 2, not 4, for the speed target (issue 19): on 60 tune
-#: scenes 4 -> 2 turns costs 0.002 mean HSS and halves the VertexNet's time (benchmarks/tta_hss.py, RESULTS §9)
+#: test-time turns of ``pointnet-fused-mv`` / ``-tuned``: 2, not 4, for the speed target (issue 19): on the 120 tune
+#: scenes 4 -> 2 turns costs 0.0018 mean HSS and halves the VertexNet's time (benchmarks/tta_hss.py, RESULTS §9)
 FUSED_TTA_ROTATIONS = 2
 
 
