@@ -176,8 +176,11 @@ def test_fused_lines_lift_the_synthetic_recall(synth_row):
 
 
 def test_fused_methods_use_the_route_and_fall_back_on_the_unfused_scene():
+    from s23dr.pointnet.predict import fused_route
+
     m = get_method("pointnet-fused-mv")
-    assert m.cfg.fusion == ROUTES["fused-lines"].fusion and m.cfg.candidates.line_ends is not None
+    route = ROUTES[fused_route()]  # the shipped weights' (entry.json)
+    assert m.cfg.fusion == route.fusion and m.cfg.candidates == route.candidates and route.fusion is not None
     assert get_method("pointnet-mv").cfg.fusion is None
 
 
@@ -189,7 +192,10 @@ def test_fused_methods_read_the_route_their_weights_were_trained_on(tmp_path):
     from s23dr.methods import DEFAULT_WEIGHTS, weights_folder
 
     folder = tmp_path / "w"
-    shutil.copytree(DEFAULT_WEIGHTS, folder, ignore=shutil.ignore_patterns("colmap", "vote"))
+    folder.mkdir()
+    for f in DEFAULT_WEIGHTS.iterdir():  # the entry's files, not the other entries' folders
+        if f.is_file():
+            shutil.copy2(f, folder / f.name)
     entry = json.loads((folder / "entry.json").read_text())
     for route in ("fused-3d", None, "no-such-route"):
         (folder / "entry.json").write_text(json.dumps({**entry, "stage1": route}))

@@ -8,11 +8,13 @@
     python script.py --weights runs/NAME/weights                   # run the result as the entry
 
 A recipe (``RECIPES``, hloc ``confs`` style) is a frozen ``Recipe``: every setting of every
-step. ``fused`` (the default, ``DEFAULT_RECIPE``) made today's ``weights/``: ``colmap``'s steps over
-the Stage-1 route ``fused-lines`` (depth fused into the cloud's holes, line ends beside the dots;
-issue 19, docs/RESULTS.md §9), the point-source flag a feature of both nets, the sweep over
-``pointnet-fused-mv``, the entry ``pointnet-fused-tuned``. ``colmap`` holds the commands that made
-the COLMAP-only entry before it (``weights/colmap``, docs/RESULTS.md §4):
+step. ``fused-3d`` (the default, ``DEFAULT_RECIPE``) made today's ``weights/``: ``colmap``'s steps over
+the Stage-1 route ``fused-3d`` (depth fused into the cloud's holes, the Gestalt edge strokes lifted to 3D
+lines merged across views, their ends and crossings beside the dots; issue 19, docs/RESULTS.md §9), the
+point-source flag a feature of both nets, the sweep over ``pointnet-fused-mv``, the entry
+``pointnet-fused-tuned``; the package step writes the route into ``entry.json``. ``fused`` is the same over
+``fused-lines`` (the 2D stroke ends; the entry before it, ``weights/fused-lines``), and ``colmap`` holds the
+commands that made the COLMAP-only entry (``weights/colmap``, docs/RESULTS.md §4):
 
 1. ``vertex_patches``: ``dataset_gen vertex``: patches around every Stage-1 candidate;
 2. ``vertex_train``:   ``train vertex``, 20 epochs, the last 10 % of the patches for validation;
@@ -154,7 +156,7 @@ RECIPES: dict[str, Recipe] = {
 RECIPES["fused-3d"] = dataclasses.replace(RECIPES["fused"], name="fused-3d", stage1="fused-3d")
 
 #: the recipe of the shipped ``weights/`` (what ``--recipe`` defaults to)
-DEFAULT_RECIPE = "fused"
+DEFAULT_RECIPE = "fused-3d"
 
 
 class StepError(RuntimeError):
