@@ -122,6 +122,56 @@ def test_blob_stats_equal_colour_blobs():
         assert np.array_equal(stats, s2) and np.array_equal(cents, c2) and s3 is s2
 
 
+def _strokes_image(rng: np.random.Generator, h: int = 301, w: int = 413) -> np.ndarray:
+    """A Gestalt-like image: roof and wall areas crossed by lines and dots of the sparse classes (odd sizes)."""
+    from s23dr.pointnet.gestalt import SPARSE_CLASSES
+
+    img = np.zeros((h, w, 3), np.uint8)
+    img[:] = GESTALT["roof"]
+    img[h // 2:] = (200, 100, 50)
+    for _ in range(80):
+        name = SPARSE_CLASSES[rng.integers(len(SPARSE_CLASSES))]
+        a, b = rng.integers(0, [w, h], 2), rng.integers(0, [w, h], 2)
+        cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), tuple(int(v) for v in GESTALT[name]),
+                 int(rng.integers(1, 6)))
+    return img
+
+
+def test_sparse_class_pixels_equal_the_full_image_passes():
+    """``class_pixels`` / ``subsampled_pixels`` list what a pass over the class image finds; blobs and stroke labels
+    from their crops equal those of the whole mask (even-cornered crops: cv2's numbering too)."""
+    from s23dr.pointnet.gestalt import SPARSE_CLASSES, _COLOUR_INDEX, class_pixels, pixel_crop, subsampled_pixels
+
+    for seed in range(3):
+        img = _strokes_image(np.random.default_rng(seed))
+        cls = cand.gestalt_classes(img)
+        for name in SPARSE_CLASSES:
+            idx = _COLOUR_INDEX[tuple(GESTALT[name])]
+            ys, xs = class_pixels(img, idx)
+            assert np.array_equal(np.stack([ys, xs]), np.stack(np.nonzero(cls == idx))), name
+            for f in (1, 2, 3):
+                sy, sx = subsampled_pixels(img, idx, f)
+                assert np.array_equal(np.stack([sy, sx]), np.stack(np.nonzero(cls[::f, ::f] == idx))), (name, f)
+                if not len(sy):
+                    continue
+                full = (cls[::f, ::f] == idx).astype(np.uint8) * 255
+                n_full, lab_full = cv2.connectedComponents(full, connectivity=8, ltype=cv2.CV_32S)
+                crop, x0, y0 = pixel_crop(sy, sx, even=True)
+                n_crop, lab_crop = cv2.connectedComponents(crop, connectivity=8, ltype=cv2.CV_32S)
+                assert n_crop == n_full and np.array_equal(lab_crop[sy - y0, sx - x0], lab_full[sy, sx]), (name, f)
+            mask = cv2.inRange(img, np.uint8(GESTALT[name]), np.uint8(GESTALT[name]))
+            bx, by, bw, bh = cv2.boundingRect(mask)  # the blobs of the mask's bounding box, as before the sparse path
+            _n, crop_ref, stats_ref, cents_ref = cv2.connectedComponentsWithStats(
+                mask[by:by + bh, bx:bx + bw], connectivity=8, ltype=cv2.CV_32S)
+            lab_ref = np.zeros(mask.shape, np.int32)
+            lab_ref[by:by + bh, bx:bx + bw] = crop_ref
+            lab, stats, cents = cand.colour_blobs(img.copy(), GESTALT[name])
+            assert np.array_equal(lab, lab_ref), name
+            assert np.array_equal(stats[1:, :2] - [bx, by], stats_ref[1:, :2]) and \
+                np.array_equal(stats[1:, 2:], stats_ref[1:, 2:]) and np.allclose(cents[1:] - [bx, by], cents_ref[1:])
+        assert class_pixels(img, _COLOUR_INDEX[tuple(GESTALT["roof"])]) is None  # not a sparse class
+
+
 def test_edge_labels_equal_the_per_class_masks(synth_row):
     scene = Scene.from_row(synth_row(5, "2025"))
     cfg = PairConfig()

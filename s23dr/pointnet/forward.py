@@ -95,7 +95,7 @@ class ChannelsLast:
         x = self._convs(x)
         neg = ~mask.unsqueeze(2)
         if self.kind == "edge":
-            return EdgeOutput(logit=self.net.mlp(x.masked_fill(neg, float("-inf")).amax(dim=1)).squeeze(-1))
+            return EdgeOutput(logit=self.net.mlp(x.masked_fill_(neg, float("-inf")).amax(dim=1)).squeeze(-1))  # x: ours
         net = self.net
         w = mask.to(x.dtype)
         w = (w / w.sum(dim=1, keepdim=True).clamp_min(1.0)).unsqueeze(1)  # (P, 1, N)
@@ -104,7 +104,8 @@ class ChannelsLast:
                                fc[2].weight[..., 0], fc[2].bias))
         x = x * alpha.unsqueeze(1)
         mw = net.conf.max_weight
-        g = mw * x.masked_fill(neg, float("-inf")).amax(dim=1) + (1.0 - mw) * torch.bmm(w, x).squeeze(1)
+        mean = torch.bmm(w, x).squeeze(1)
+        g = mw * x.masked_fill_(neg, float("-inf")).amax(dim=1) + (1.0 - mw) * mean  # in place: x is not read again
         for i, layer in enumerate(net.shared):
             g = layer(g) + g if i == net.conf.residual_shared else layer(g)
         return VertexOutput(offset=net.position_head(g), score=net.score_head(g).squeeze(-1),

@@ -15,12 +15,18 @@ import weakref
 import cv2
 import numpy as np
 
-from ..colors import GESTALT
+from ..colors import GESTALT, GESTALT_EDGE_CLASSES, VERTEX_CLASSES
 
 #: the distinct Gestalt colours; ``gestalt_classes`` indexes them
 GESTALT_COLOURS: tuple[tuple[int, int, int], ...] = tuple(dict.fromkeys(tuple(c) for c in GESTALT.values()))
 _COLOUR_INDEX: dict[tuple[int, int, int], int] = {c: i for i, c in enumerate(GESTALT_COLOURS)}
 NO_CLASS = 255  #: ``gestalt_classes`` value of a colour not in ``GESTALT_COLOURS``
+#: the thin or small classes (the vertex dots and the edge strokes), whose pixels ``class_pixels`` lists in one
+#: pass over the image, so that their masks, blobs and strokes cost their own pixels, not the image's
+SPARSE_CLASSES: tuple[str, ...] = VERTEX_CLASSES + GESTALT_EDGE_CLASSES
+_SPARSE = np.zeros(256, dtype=bool)
+_SPARSE[[_COLOUR_INDEX[tuple(GESTALT[name])] for name in SPARSE_CLASSES]] = True
+_SPARSE_LUT = np.where(_SPARSE, 255, 0).astype(np.uint8)
 _LUT: np.ndarray | None = None  # (2**24,) uint8: packed 0xRRGGBB -> colour index
 _IMAGE_CACHE: dict[int, tuple[weakref.ref, dict]] = {}  # id(image) -> (image, its derived products)
 _CACHE_LOCK = threading.Lock()
@@ -68,6 +74,53 @@ def gestalt_classes(seg: np.ndarray) -> np.ndarray:
     return cls
 
 
+def class_pixels(seg: np.ndarray, idx: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Rows and columns (int64, raster order) of the pixels of colour index ``idx`` in ``seg``, or None when ``idx``
+    is not one of ``SPARSE_CLASSES``. The first call on an image lists every sparse class's pixels at once (one
+    ``nonzero`` over the image, kept in ``image_cache``)."""
+    if not (0 <= idx < len(_SPARSE) and _SPARSE[idx]):
+        return None
+    cache = image_cache(seg)
+    table = cache.get("sparse_pixels") if cache is not None else None
+    if table is None:
+        cls = gestalt_classes(seg)
+        nz = cv2.findNonZero(cv2.LUT(cls, _SPARSE_LUT))  # x, y in raster order; None when empty
+        nz = np.zeros((0, 2), np.int64) if nz is None else nz.reshape(-1, 2).astype(np.int64)
+        xs, ys = nz[:, 0], nz[:, 1]
+        c = cls[ys, xs]
+        order = np.argsort(c, kind="stable")  # by class, raster order within each
+        table = (ys[order], xs[order], np.searchsorted(c[order], np.arange(len(_SPARSE) + 1)))
+        if cache is not None:
+            cache["sparse_pixels"] = table
+    ys, xs, bounds = table
+    return ys[bounds[idx]:bounds[idx + 1]], xs[bounds[idx]:bounds[idx + 1]]
+
+
+def subsampled_pixels(seg: np.ndarray, idx: int, f: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns (raster order) of the pixels of colour index ``idx`` in ``gestalt_classes(seg)[::f, ::f]``:
+    from ``class_pixels`` for a sparse class, else from a pass over the subsampled class image."""
+    pix = class_pixels(seg, idx)
+    if pix is None:
+        return np.nonzero(gestalt_classes(seg)[::f, ::f] == idx)
+    ys, xs = pix
+    if f > 1:
+        on = (ys % f == 0) & (xs % f == 0)
+        ys, xs = ys[on] // f, xs[on] // f
+    return ys, xs
+
+
+def pixel_crop(ys: np.ndarray, xs: np.ndarray, even: bool = False) -> tuple[np.ndarray, int, int]:
+    """A uint8 mask (255 on the pixels ``ys``, ``xs``, which must not be empty) of their bounding box, and its
+    corner (x0, y0); with ``even`` the corner is rounded down to even coordinates, so that ``cv2``'s block-based
+    labelling sees the 2x2 blocks it sees in the whole image and numbers the components as it would there."""
+    x0, y0 = int(xs.min()), int(ys.min())
+    if even:
+        x0, y0 = x0 & ~1, y0 & ~1
+    crop = np.zeros((int(ys.max()) - y0 + 1, int(xs.max()) - x0 + 1), dtype=np.uint8)
+    crop[ys - y0, xs - x0] = 255
+    return crop, x0, y0
+
+
 def colour_mask(seg: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
     """uint8 (H, W) mask, 255 where ``seg`` (H, W, 3) has exactly colour ``rgb``, else 0.
 
@@ -88,15 +141,22 @@ def colour_blobs(seg: np.ndarray, rgb: tuple[int, int, int]) -> tuple[np.ndarray
     and centroids (n, 2) in image coordinates, row 0 being the background. Only the bounding box
     of the colour is labelled, which is what makes it fast on mostly empty masks.
     """
-    full = colour_mask(seg, rgb)
-    h, w = full.shape
+    h, w = seg.shape[:2]
     lab = np.zeros((h, w), dtype=np.int32)
-    bx, by, bw, bh = cv2.boundingRect(full)
-    if bw == 0 or bh == 0:
+    pix = class_pixels(seg, _COLOUR_INDEX.get(tuple(int(v) for v in rgb), -1)) \
+        if seg.dtype == np.uint8 and seg.ndim == 3 and seg.shape[2] == 3 else None
+    if pix is not None:  # the class's own pixels: no pass over the whole image
+        box = pixel_crop(*pix) if len(pix[0]) else None
+    else:
+        full = colour_mask(seg, rgb)
+        bx, by, bw, bh = cv2.boundingRect(full)
+        box = (full[by:by + bh, bx:bx + bw], bx, by) if bw and bh else None
+    if box is None:
         stats, cents = np.zeros((1, 5), np.int32), np.zeros((1, 2))
     else:
-        _n, crop, stats, cents = cv2.connectedComponentsWithStats(full[by:by + bh, bx:bx + bw], connectivity=8,
-                                                                  ltype=cv2.CV_32S)
+        mask, bx, by = box
+        bh, bw = mask.shape
+        _n, crop, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
         lab[by:by + bh, bx:bx + bw] = crop
         stats = stats.copy()
         stats[:, 0] += bx

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from ..colors import GESTALT, GESTALT_EDGE_CLASSES, VERTEX_CLASSES
 from ..sample import View
-from .gestalt import _COLOUR_INDEX, blob_stats, gestalt_classes
+from .gestalt import _COLOUR_INDEX, blob_stats, pixel_crop, subsampled_pixels
 
 #: the Gestalt classes drawn as roof-edge strokes
 STROKE_CLASSES: tuple[str, ...] = GESTALT_EDGE_CLASSES
@@ -56,27 +56,26 @@ def stroke_ends(view: View, cfg: LineEndConfig = LineEndConfig()) -> np.ndarray:
     """
     w = view.colmap.width
     f = max(1, int(round(w / cfg.work_width)))
-    cls = gestalt_classes(view.gestalt)[::f, ::f]
     k = w / 1024.0 / f  # pixel sizes at 1024 px -> pixels of the subsampled image
     ends: list[np.ndarray] = []
     for name in cfg.classes:
         idx = _COLOUR_INDEX.get(tuple(GESTALT[name]))
         if idx is None:
             continue
-        mask = cv2.compare(cls, idx, cv2.CMP_EQ)
-        bx, by, bw, bh = cv2.boundingRect(mask)
-        if bw == 0 or bh == 0:
+        ys, xs = subsampled_pixels(view.gestalt, idx, f)
+        if not len(ys):
             continue
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(mask[by:by + bh, bx:bx + bw], connectivity=8,
-                                                            ltype=cv2.CV_32S)
+        crop, bx, by = pixel_crop(ys, xs)  # the class's bounding box
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(crop, connectivity=8, ltype=cv2.CV_32S)
         big = stats[:, cv2.CC_STAT_AREA] >= cfg.min_stroke_px * k * k
         big[0] = False
         if not big.any():
             continue
-        ys, xs = np.nonzero(big[lab])
-        comp = lab[ys, xs]
-        x = xs.astype(np.float64) + bx + 0.5
-        y = ys.astype(np.float64) + by + 0.5
+        comp = lab[ys - by, xs - bx]
+        on = big[comp]
+        comp = comp[on]
+        x = xs[on].astype(np.float64) + 0.5
+        y = ys[on].astype(np.float64) + 0.5
         cnt = np.bincount(comp, minlength=n).astype(np.float64)
         c = np.maximum(cnt, 1)
         mx, my = np.bincount(comp, x, n) / c, np.bincount(comp, y, n) / c

@@ -50,7 +50,7 @@ from scipy.spatial import cKDTree
 from ..colors import GESTALT, VERTEX_CLASSES
 from ..sample import Scene, View
 from .fusion import DepthFit, fit_depth
-from .gestalt import _COLOUR_INDEX, blob_stats, gestalt_classes
+from .gestalt import _COLOUR_INDEX, blob_stats, pixel_crop, subsampled_pixels
 from .lines import STROKE_CLASSES
 
 
@@ -174,7 +174,6 @@ def view_strokes(view: View, cfg: Lines3DConfig = Lines3DConfig()) -> Strokes2D:
     """The view's edge strokes as 2D segments, split at their bends (full-size pixel coordinates)."""
     w, h = view.colmap.width, view.colmap.height
     f = max(1, int(round(w / cfg.work_width)))
-    cls_img = gestalt_classes(view.gestalt)[::f, ::f]
     k = w / 1024.0 / f  # 1024-px sizes -> subsampled pixels
     min_px = max(3, int(cfg.min_stroke_px * k * k))
     p0, p1, cl = [], [], []
@@ -182,12 +181,14 @@ def view_strokes(view: View, cfg: Lines3DConfig = Lines3DConfig()) -> Strokes2D:
         idx = _COLOUR_INDEX.get(tuple(GESTALT[name]))
         if idx is None:
             continue
-        mask = cv2.compare(cls_img, idx, cv2.CMP_EQ)
-        n, lab = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
+        ys, xs = subsampled_pixels(view.gestalt, idx, f)
+        if len(ys) < min_px:
+            continue
+        crop, x0, y0 = pixel_crop(ys, xs, even=True)
+        n, lab = cv2.connectedComponents(crop, connectivity=8, ltype=cv2.CV_32S)
         if n <= 1:
             continue
-        ys, xs = np.nonzero(lab)
-        comp = lab[ys, xs]
+        comp = lab[ys - y0, xs - x0]
         order = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[order], np.arange(n + 1))
         pts = np.column_stack([xs, ys]).astype(np.float64)[order] + 0.5
