@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
+from .arrays import unique_sorted
 from .depth import depth_mm
 from .geometry import Camera, up_from_cameras
 
@@ -162,13 +163,15 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
         variant, blob = "2026", row["colmap"]
     else:
         raise fail("no COLMAP model (neither 'colmap_binary' nor 'colmap')")
+    # the images decode in a thread while pycolmap reads the model (it holds the GIL, cv2's inflate does not)
+    with ThreadPoolExecutor(1) as pool:
+        decoding = pool.submit(_decode_files, [row["gestalt"], row["ade"], row["depth"]])
+        try:
+            images, points = read_colmap_zip(blob)
+        except Exception as exc:  # corrupt zip, unreadable model
+            raise fail(f"cannot read the COLMAP model: {exc}") from exc
     try:
-        images, points = read_colmap_zip(blob)
-    except Exception as exc:  # corrupt zip, unreadable model
-        raise fail(f"cannot read the COLMAP model: {exc}") from exc
-
-    try:
-        gestalts, ades, depth_files = _decode_files([row["gestalt"], row["ade"], row["depth"]])
+        gestalts, ades, depth_files = decoding.result()
     except Exception as exc:  # each view's image is decoded again below, for the error message
         gestalts, ades, depth_files = row["gestalt"], row["ade"], row["depth"]
         log.debug("scene %s: threaded decode failed (%r), decoding view by view", order_id, exc)
@@ -250,7 +253,7 @@ def _index_of(ids: np.ndarray):
             return np.zeros(0, dtype=np.int64)
         pos = np.clip(np.searchsorted(sorted_ids, query), 0, len(sorted_ids) - 1)
         ok = sorted_ids[pos] == query
-        return np.unique(order[pos[ok]])
+        return unique_sorted(order[pos[ok]])
 
     return lookup
 

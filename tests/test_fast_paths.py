@@ -287,3 +287,15 @@ def test_edge_patches_hold_exactly_the_points_in_each_cylinder(synth_row):
         got = patches.points[p, : patches.n_valid[p], :3].astype(np.float64)
         assert np.allclose(np.sort(got, axis=0), np.sort(rel[inside], axis=0), atol=1e-5)
     assert patches.n_valid.max() > 10
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 7, 5000])
+def test_unique_sorted_equals_np_unique(n):
+    from s23dr.arrays import unique_sorted
+
+    rng = np.random.default_rng(n)
+    a = rng.integers(-50, 50 + n, n).astype(np.int64)
+    got = unique_sorted(a)
+    assert np.array_equal(got, np.unique(a)) and got.dtype == a.dtype
+    m = rng.integers(0, 9, (n, 2))
+    assert np.array_equal(unique_sorted(m), np.unique(m))  # flattened, as np.unique

@@ -52,6 +52,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from ..arrays import unique_sorted
 from ..colors import GESTALT, VERTEX_CLASSES
 from ..sample import Scene, View
 from .gestalt import _IMAGE_CACHE, blob_depths, blob_stats, colour_blobs, colour_mask, gestalt_classes  # noqa: F401
@@ -329,7 +330,7 @@ def depth_candidates(lifted: Lifted, existing: np.ndarray, cfg: CandidateConfig,
     graph = csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, group = connected_components(graph, directed=False)
     n_groups = int(group.max()) + 1
-    views = np.unique(group * (int(lifted.view.max()) + 1) + lifted.view) // (int(lifted.view.max()) + 1)
+    views = unique_sorted(group * (int(lifted.view.max()) + 1) + lifted.view) // (int(lifted.view.max()) + 1)
     n_views = np.bincount(views, minlength=n_groups)
     ok = np.flatnonzero(n_views >= cfg.lift_min_views)
     centers = np.array([np.median(lifted.xyz[group == g], axis=0) for g in ok]).reshape(-1, 3)
@@ -392,7 +393,7 @@ def regroup(xyz: np.ndarray, clusters: Clusters, radius: float) -> Clusters:
     """
     if len(clusters) == 0:
         return clusters
-    kept = np.unique(clusters.members)
+    kept = unique_sorted(clusters.members)
     sizes = clusters.sizes()
     sums = np.add.reduceat(xyz[clusters.members], clusters.offsets[:-1], axis=0)
     centroids = sums / sizes[:, None]
@@ -431,14 +432,14 @@ def merge_clusters(xyz: np.ndarray, clusters: Clusters, overlap: float, n_classe
     n_groups = int(groups.max()) + 1
     rows = np.repeat(groups, clusters.sizes())
     # unique (group, point) pairs, sorted by group
-    key = np.unique(rows * len(xyz) + clusters.members)
+    key = unique_sorted(rows * len(xyz) + clusters.members)
     g, members = key // len(xyz), key % len(xyz)
     offsets = np.searchsorted(g, np.arange(n_groups + 1)).astype(np.int64)
     sizes = np.diff(offsets)
     centers = np.add.reduceat(xyz[members], offsets[:-1], axis=0) / sizes[:, None]
     votes = np.zeros((n_groups, n_classes), dtype=np.int64)
     np.add.at(votes, (groups, clusters.cls), 1)
-    gv = np.unique(groups * (int(clusters.view.max()) + 1) + clusters.view) // (int(clusters.view.max()) + 1)
+    gv = unique_sorted(groups * (int(clusters.view.max()) + 1) + clusters.view) // (int(clusters.view.max()) + 1)
     n_views = np.bincount(gv, minlength=n_groups).astype(np.int64)
     return Candidates(centers, members.astype(np.int64), offsets, votes, n_views)
 

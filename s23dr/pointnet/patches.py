@@ -48,6 +48,7 @@ from itertools import chain
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..arrays import unique_sorted
 from ..colors import ADE, ADE_HOUSE_CLASSES, EDGE_CLASSES, GESTALT
 from ..sample import Scene, Wireframe
 from .config import EDGE_FEATURES
@@ -305,7 +306,7 @@ def vertex_class_of_gt(gt: Wireframe) -> np.ndarray:
     e, c = gt.edges, gt.classes
     for ids, value in (((EDGE_CLASSES["eave"],), 1), ((EDGE_CLASSES["flashing"], EDGE_CLASSES["step_flashing"]), 2)):
         hit = np.isin(c, ids)
-        out[np.unique(e[hit].ravel())] = value
+        out[unique_sorted(e[hit])] = value
     return out
 
 
@@ -365,7 +366,7 @@ def edge_patches(ctx: SceneContext, a: np.ndarray, b: np.ndarray, cfg: EdgePatch
     balls = ctx.tree.query_ball_point(centres, r=cfg.radius * np.sqrt(2.0) * (1 + 1e-9) + 1e-12)
     counts = np.array([len(b) for b in balls], dtype=np.int64)
     flat = np.fromiter(chain.from_iterable(balls), dtype=np.int64, count=int(counts.sum()))
-    key = np.unique(np.repeat(c_owner, counts) * len(ctx.xyz_f) + flat)
+    key = unique_sorted(np.repeat(c_owner, counts) * len(ctx.xyz_f) + flat)
     owner, cand = key // len(ctx.xyz_f), key % len(ctx.xyz_f)
     rel = ctx.xyz_f[cand] - mid[owner]
     uo = u[owner]

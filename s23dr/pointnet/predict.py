@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..arrays import unique_sorted
 from ..methods import register
 from ..sample import Scene, Wireframe
 from . import net_server
@@ -304,7 +305,7 @@ class PointNetPipeline:
             red = collinear_redundant(vertices, edges, cfg.collinear_dist)
             edges, classes = edges[~red], classes[~red]
         if cfg.drop_isolated and len(edges):
-            used = np.unique(edges)
+            used = unique_sorted(edges)
             remap = np.full(len(vertices), -1, dtype=np.int64)
             remap[used] = np.arange(len(used))
             vertices, edges = vertices[used], remap[edges]
