@@ -94,6 +94,55 @@ def test_retrain_makes_an_entry_folder(smoke_run):
     assert seconds < 180, f"the smoke run took {seconds:.0f} s"
 
 
+def test_the_vote_step_is_empty_for_a_route_without_votes(smoke_run):
+    out, _ = smoke_run
+    assert json.loads((out / "steps" / "vote.json").read_text())["headline"] == {"votes": False}
+    assert not (out / "vote").exists() and not (out / "weights" / "vote").exists()
+
+
+def test_a_voting_route_trains_its_vote_net_first_and_ships_it(source, tmp_path, capsys):
+    """``--recipe fused-3d-vote``: the vote net is trained on the training rows (epoch chosen on the tune rows), the
+    patch steps draw their vote candidates with it, the package step puts it where the entry's route finds it, the
+    folder runs as the entry and ``submit build`` carries the net."""
+    from s23dr.methods import weights_folder
+    from s23dr.pointnet.stage1 import ROUTES
+    from s23dr.pointnet.vote.config import DEFAULT_WEIGHTS as VOTE_WEIGHTS
+    from s23dr.pointnet.vote.infer import weights_stem
+    from s23dr.submit.build import build
+
+    out = tmp_path / "vote_run"
+    assert retrain.main(smoke_args(source, out, "fused-3d-vote")) == 0
+    head = json.loads((out / "steps" / "vote.json").read_text())["headline"]
+    assert head["votes"] and (head["train_scenes"], head["tune_scenes"]) == (TRAIN_SCENES, TUNE_SCENES)
+    assert head["best_epoch"] == 1 and head["val_loss"] > 0  # --epochs 1 reaches the vote net too
+    w = out / "weights"
+    for suffix in (".safetensors", ".json"):
+        assert (w / VOTE_WEIGHTS).with_suffix(suffix).read_bytes() == (out / "vote" / "vote_net").with_suffix(
+            suffix).read_bytes()
+    assert json.loads((w / "entry.json").read_text())["stage1"] == "fused-3d-vote"
+    settings = retrain.settings_from(retrain.RECIPES["fused-3d-vote"], retrain.Sources(str(source), "train", None,
+                                                                                        "validation"))
+    run = retrain.Run(settings, out)
+    vote = retrain._gen_config(run, "vertex").candidates.vote
+    assert vote is not None and Path(vote.weights) == out / "vote" / "vote_net"  # this run's net, not weights/vote
+    assert ROUTES["fused-3d-vote"].candidates.vote.weights == VOTE_WEIGHTS
+    with weights_folder(w):  # the entry's route resolves its relative weights in the entry's folder
+        assert weights_stem(VOTE_WEIGHTS).resolve() == (w / VOTE_WEIGHTS).resolve()
+
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    import script
+
+    sub = tmp_path / "sub.parquet"
+    assert script.main(["--data", str(source / "validation"), "--weights", str(w), "--workers", "1",
+                        "--limit", "2", "--fallback", "none", "--output", str(sub)]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[1].split()[:2] == ["pointnet-fused-tuned", "2"], table
+    built = build(tmp_path / "repo", w)
+    assert {"vote/vote_net.safetensors", "vote/vote_net.json"} <= set(built.weights)
+    assert (tmp_path / "repo" / "weights" / VOTE_WEIGHTS).with_suffix(".safetensors").is_file()
+
+
 def test_the_folder_runs_as_the_entry(smoke_run, source, tmp_path, capsys):
     """``script.py --weights DIR`` predicts with DIR's nets and thresholds, and leaves the default alone."""
     from safetensors.torch import load_file

@@ -16,6 +16,9 @@ point-source flag a feature of both nets, the sweep over ``pointnet-fused-mv``, 
 ``fused-lines`` (the 2D stroke ends; the entry before it, ``weights/fused-lines``), and ``colmap`` holds the
 commands that made the COLMAP-only entry (``weights/colmap``, docs/RESULTS.md §4):
 
+0. ``vote``:           only for a route with learned vote candidates (``fused-3d-vote``): the vote net
+   (``vote/train.py``) on the training rows, its epoch chosen on the tune rows; the patch steps use it and
+   ``package`` ships it in ``weights/vote/`` (for the other routes the step is empty);
 1. ``vertex_patches``: ``dataset_gen vertex``: patches around every Stage-1 candidate;
 2. ``vertex_train``:   ``train vertex``, 20 epochs, the last 10 % of the patches for validation;
 3. ``edge_patches``:   ``dataset_gen edge`` over *that* VertexNet's kept vertices, as the entry
@@ -116,6 +119,18 @@ class TuneStep:
 
 
 @dataclass(frozen=True)
+class VoteStep:
+    """The learned Stage 1's net (``vote/train.py``), trained first when the recipe's route votes: its inputs cached
+    for the training rows and, for choosing the epoch, the tune rows; the candidate thresholds are the route's
+    ``VoteConfig`` (chosen on held-out scenes, docs/notes_vote.md), not re-tuned here."""
+
+    epochs: int = 18  # as the shipped vote net (weights/vote), whose held-out loss was still falling at 8
+    max_points: int = 5000
+    width: int = 32
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class Recipe:
     """Every setting of the entry's training, step by step (defaults: the COLMAP-only entry's, ``colmap``)."""
 
@@ -133,6 +148,15 @@ class Recipe:
     stage1: str = "colmap"
     #: the point-source flag as a VertexNet channel (the EdgeNet's: ``edge_features`` ``..._source``)
     source_flag: bool = False
+    #: the vote net's training, read only when the route votes (``stage1.ROUTES[stage1].candidates.vote``)
+    vote: VoteStep = VoteStep()
+
+    @property
+    def votes(self) -> bool:
+        """Whether the Stage-1 route has learned vote candidates (then the recipe trains their net first)."""
+        from .stage1 import ROUTES
+
+        return ROUTES[self.stage1].candidates.vote is not None
 
 
 RECIPES: dict[str, Recipe] = {
@@ -154,6 +178,10 @@ RECIPES: dict[str, Recipe] = {
 # the same over the route with the Gestalt lines lifted to 3D and merged across views (lines3d.py): its corners
 # join the line-end candidates; the package step writes the route into entry.json, which the fused methods read
 RECIPES["fused-3d"] = dataclasses.replace(RECIPES["fused"], name="fused-3d", stage1="fused-3d")
+# and with the learned vote candidates beside them (vote/, docs/notes_vote.md): the vote net is trained first, on
+# the same rows, and ships in the entry's weights/vote/; in no shipped entry (Stage 1 over the 2x-colmap candidate
+# bound and the 0.5 s budget, RESULTS section 9)
+RECIPES["fused-3d-vote"] = dataclasses.replace(RECIPES["fused-3d"], name="fused-3d-vote", stage1="fused-3d-vote")
 
 #: the recipe of the shipped ``weights/`` (what ``--recipe`` defaults to)
 DEFAULT_RECIPE = "fused-3d"
@@ -249,7 +277,10 @@ def _gen_config(run: Run, kind: str, vertex_threshold: float | None = None):
     recipe = run.settings.recipe
     step = getattr(recipe, f"{kind}_patches")
     route = ROUTES[recipe.stage1]
-    common = {"candidates": route.candidates, "fusion": route.fusion,
+    candidates = route.candidates
+    if candidates.vote is not None:  # this run's vote net, not the shipped one
+        candidates = dataclasses.replace(candidates, vote=dataclasses.replace(candidates.vote, weights=str(_vote_stem(run))))
+    common = {"candidates": candidates, "fusion": route.fusion,
               "vertex_patch": VertexPatchConfig(source_flag=recipe.source_flag)}
     if kind == "vertex":
         return GenConfig(n_points=_patch_points(run, kind), seed=step.seed, **common)
@@ -330,6 +361,38 @@ def _train(run: Run, kind: str) -> dict[str, Any]:
             **{k: best[k] for k in keys if best.get(k) is not None}}
 
 
+def _vote_stem(run: Run) -> Path:
+    return run.out / "vote" / "vote_net"
+
+
+def step_vote(run: Run) -> dict[str, Any]:
+    """The vote net of a voting route: inputs cached per training and tune row (resumable), then trained, the epoch
+    of the lowest tune-row loss kept (a rerun trains again from the cache); nothing for other routes."""
+    recipe = run.settings.recipe
+    if not recipe.votes:
+        return {"votes": False}
+    from .dataset_gen import source_rows
+    from .vote.config import VoteNetConfig, VoteTrainConfig
+    from .vote.features import N_CHANNELS
+    from .vote.train import cache_rows, load_cache, train
+
+    step, src = recipe.vote, run.settings.sources
+    net = VoteNetConfig(in_channels=N_CHANNELS, width=step.width)
+    caches = {}
+    for role, (data, split) in (("train", (src.data, src.split)), ("tune", src.tune)):
+        folder = run.out / "vote" / "cache" / role
+        n = cache_rows(source_rows(data, split, src.limit), folder, net.voxel, about={"data": data, "split": split},
+                       progress=run.progress)
+        if not n:
+            raise StepError(f"vote: no {role} rows with GT vertices in {data} (split {split})")
+        caches[role] = load_cache(folder)
+    tc = dataclasses.replace(VoteTrainConfig(), epochs=step.epochs, max_points=step.max_points, seed=step.seed)
+    res = train(caches["train"], caches["tune"], _vote_stem(run), net, tc)
+    best = min(res["history"], key=lambda h: h.get("val_loss", h["train_loss"]))
+    return {"votes": True, "train_scenes": len(caches["train"]), "tune_scenes": len(caches["tune"]),
+            "best_epoch": best["epoch"], "val_loss": best.get("val_loss"), "train_seconds": res["seconds"]}
+
+
 def step_vertex_patches(run: Run) -> dict[str, Any]:
     """Vertex patches around every Stage-1 candidate of the training rows."""
     return _patches(run, "vertex")
@@ -367,6 +430,13 @@ def step_package(run: Run) -> dict[str, Any]:
     else:
         log.warning("package: %s is missing: pointnet-tuned's sparse-scene fallback will fail", fallback)
     recipe = run.settings.recipe
+    if recipe.votes:  # where the route's VoteConfig.weights ("vote/vote_net") finds it, under the entry's folder
+        from .vote.config import DEFAULT_WEIGHTS as VOTE_WEIGHTS
+
+        (folder / VOTE_WEIGHTS).parent.mkdir(parents=True, exist_ok=True)
+        for suffix in (".safetensors", ".json"):
+            shutil.copyfile(_vote_stem(run).with_suffix(suffix), (folder / VOTE_WEIGHTS).with_suffix(suffix))
+            files.append(VOTE_WEIGHTS + suffix)
     entry = {"method": recipe.entry_method,
              "why": f"retrained by python -m s23dr.pointnet.retrain (recipe {recipe.name}, config {recipe.config}) "
                     f"on {run.settings.sources.data} (split {run.settings.sources.split}); see recipe.json"}
@@ -425,6 +495,9 @@ def _src(s: Settings) -> dict[str, Any]:
 
 
 STEPS: tuple[Step, ...] = (
+    Step("vote", step_vote, False, ("vote",),
+         lambda s: {**_src(s), "tune_data": s.sources.tune[0], "tune_split": s.sources.tune[1],
+                    "vote": dataclasses.asdict(s.recipe.vote)} if s.recipe.votes else {}),
     Step("vertex_patches", step_vertex_patches, True, ("patches/vertex",),
          lambda s: {**_src(s), "vertex_patches": dataclasses.asdict(s.recipe.vertex_patches)}),
     Step("vertex_train", step_vertex_train, True, ("vertex",),
@@ -566,13 +639,16 @@ def write_recipe(run: Run) -> Path:
 
 def settings_from(recipe: Recipe, sources: Sources, config: str | None = None, epochs: int | None = None,
                   batch_size: int | None = None) -> Settings:
-    """The recipe with the command line's overrides (``config``; ``epochs``, ``batch_size`` of both trainings)."""
+    """The recipe with the command line's overrides (``config``; ``epochs`` of every training, ``batch_size`` of
+    both nets')."""
     if config is not None:
         recipe = dataclasses.replace(recipe, config=config)
     changes = {k: v for k, v in {"epochs": epochs, "batch_size": batch_size}.items() if v is not None}
     if changes:
         recipe = dataclasses.replace(recipe, vertex_train=dataclasses.replace(recipe.vertex_train, **changes),
                                      edge_train=dataclasses.replace(recipe.edge_train, **changes))
+    if epochs is not None and recipe.votes:  # the vote net's too (one scene a step: no batch size)
+        recipe = dataclasses.replace(recipe, vote=dataclasses.replace(recipe.vote, epochs=epochs))
     sources.check()
     return Settings(recipe, sources)
 
@@ -618,7 +694,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recipe", default=DEFAULT_RECIPE, choices=sorted(RECIPES),
                     help=f"the steps' settings (default {DEFAULT_RECIPE}: the shipped entry's)")
     ap.add_argument("--config", choices=sorted(CONFIGS), help="net sizes (default: paper on a GPU, else the recipe's)")
-    ap.add_argument("--epochs", type=int, help="epochs of both trainings (smoke runs)")
+    ap.add_argument("--epochs", type=int, help="epochs of every training (smoke runs)")
     ap.add_argument("--limit", type=int, help="samples per split (smoke runs)")
     ap.add_argument("--batch-size", type=int, help="batch of both trainings (smoke runs on a few scenes)")
     ap.add_argument("--from", dest="start", choices=STEP_NAMES, help="redo this step and the later ones")

@@ -158,6 +158,30 @@ def weight_files(folder: Path) -> list[Path]:
     files = sorted({p for g in WEIGHT_GLOBS for p in folder.glob(g) if p.is_file()})
     if not any(p.name == "entry.json" for p in files) and not any(p.suffix == ".safetensors" for p in files):
         raise BuildError(f"{folder} holds neither entry.json nor nets (*.safetensors): not an entry's weights")
+    vote = _vote_net(folder)
+    if vote is not None:  # an entry whose Stage-1 route votes reads its vote net from a subfolder
+        found = [vote.with_suffix(s) for s in (".safetensors", ".json") if vote.with_suffix(s).is_file()]
+        if len(found) < 2:
+            raise BuildError(f"{folder}'s entry.json names a voting Stage-1 route, but {vote}.safetensors/.json "
+                             f"are not both there (the recipe's package step puts them there)")
+        files += found
+    return files
+
+
+def _vote_net(folder: Path) -> Path | None:
+    """The stem of the vote net the entry in ``folder`` reads (its ``entry.json`` route's), or None."""
+    entry = _json(folder / "entry.json") or {}
+    if "stage1" not in entry:
+        return None
+    try:
+        from s23dr.pointnet.stage1 import ROUTES
+    except ModuleNotFoundError:  # no torch here: the routes cannot be read, nor the entry run
+        return None
+    route = ROUTES.get(entry["stage1"])
+    vote = route.candidates.vote if route is not None else None
+    if vote is None or Path(vote.weights).is_absolute():
+        return None
+    return folder / vote.weights
     if not (folder / "recipe.json").is_file():
         log.warning("%s has no recipe.json: the model card cannot say how the weights were made", folder)
     return files
@@ -280,7 +304,9 @@ def build(out: Path, weights: Path = REPO / "weights", wheels: bool = False, pyt
         shutil.copy2(src, dst)
     (out / "weights").mkdir()
     for f in files:
-        shutil.copy2(f, out / "weights" / f.name)
+        dst = out / "weights" / f.relative_to(weights)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(f, dst)
     if members:
         entry = out / "weights" / "entry.json"
         (entry).write_text(json.dumps({**(_json(entry) or {}), "members": members}, indent=2) + "\n")
@@ -293,7 +319,7 @@ def build(out: Path, weights: Path = REPO / "weights", wheels: bool = False, pyt
 
         got = tuple(p.name for p in download(out / "requirements.txt", out / "packages", python_version, platforms))
     sizes = {p.relative_to(out).as_posix(): p.stat().st_size for p in sorted(out.rglob("*")) if p.is_file()}
-    built = Built(out, tuple(modules), tuple(f.name for f in files), got, synthetic, sizes)
+    built = Built(out, tuple(modules), tuple(f.relative_to(weights).as_posix() for f in files), got, synthetic, sizes)
     log.info("built %s: %d files, %.1f MB (code %.2f MB in %d modules, weights %.2f MB, wheels %.1f MB in %d)",
              out, len(sizes), built.size / 1e6, _mb(sizes, ("script.py", "s23dr/", "handcrafted_baseline/")),
              len(modules), _mb(sizes, ("weights/",)), _mb(sizes, ("packages/",)), len(got))

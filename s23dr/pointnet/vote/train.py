@@ -67,20 +67,32 @@ def build_cache(sources: list[str], out: Path, voxel: float, bases: list[str], l
     """Write ``out/NNNNN.npz`` for each row of ``sources`` (existing files are kept); returns the count."""
     from ...data import iter_rows
 
+    rows = itertools.chain.from_iterable(itertools.islice(iter_rows(src), limit) for src in sources)
+    return cache_rows(rows, out, voxel, bases, {"sources": sources}, progress=True)
+
+
+def cache_rows(rows: Iterable[dict], out: Path, voxel: float, bases: Iterable[str] = (),
+               about: dict[str, Any] | None = None, progress: bool = False) -> int:
+    """``out/NNNNN.npz`` for each of ``rows`` in turn (a file already there is kept: an interrupted cache resumes)
+    and ``out/cache.json``; returns the count. A row without GT vertices is skipped (nothing to learn)."""
+    from tqdm.auto import tqdm
+
     out.mkdir(parents=True, exist_ok=True)
-    k = 0
-    t0 = time.perf_counter()
-    for src in sources:
-        for row in itertools.islice(iter_rows(src), limit):
-            path = out / f"{k:05d}.npz"
-            if not path.exists():
-                tmp = path.with_suffix(".tmp.npz")
-                np.savez(tmp, **cache_scene(row, voxel, bases))
-                tmp.replace(path)
-            k += 1
-            if k % 20 == 0:
-                log.info("cached %d scenes (%.1f s/scene)", k, (time.perf_counter() - t0) / k)
-    (out / "cache.json").write_text(json.dumps({"sources": sources, "voxel": voxel, "bases": bases, "scenes": k}))
+    bases = list(bases)
+    k = skipped = 0
+    for row in tqdm(rows, desc="vote cache", unit="scene", disable=not progress):
+        gt = row.get("wf_vertices")
+        if gt is None or len(gt) == 0:
+            skipped += 1
+            continue
+        path = out / f"{k:05d}.npz"
+        if not path.exists():
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, **cache_scene(row, voxel, bases))
+            tmp.replace(path)
+        k += 1
+    (out / "cache.json").write_text(json.dumps({**(about or {}), "voxel": voxel, "bases": bases, "scenes": k,
+                                                "skipped_without_gt": skipped}))
     return k
 
 
