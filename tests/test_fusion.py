@@ -225,7 +225,8 @@ def test_fused_recipe_makes_patches_over_the_route_with_the_flag(tmp_path, name)
         assert gen.fusion == ROUTES[recipe.stage1].fusion and gen.candidates == ROUTES[recipe.stage1].candidates
         assert gen.vertex_patch.source_flag and gen.vertex_patch.channels == VERTEX_CHANNELS + 1
     assert retrain._gen_config(run, "edge").edge_patch.features == "xyz_rgb_gestalt_source"
-    assert retrain.step_inputs(run.settings, 0)["stage1"] == recipe.stage1
+    patches = retrain.STEP_NAMES.index("vertex_patches")
+    assert retrain.step_inputs(run.settings, patches)["stage1"] == recipe.stage1
     for kind, net in (("vertex", "vertex_net"), ("edge", "edge_net")):  # the package step records the route
         (run.out / kind).mkdir(parents=True, exist_ok=True)
         for suffix in (".safetensors", ".json"):
@@ -234,7 +235,7 @@ def test_fused_recipe_makes_patches_over_the_route_with_the_flag(tmp_path, name)
     entry = json.loads((run.weights / "entry.json").read_text())
     assert entry["stage1"] == recipe.stage1 and entry["method"] == "pointnet-fused-tuned"
     shipped = retrain.Run(retrain.Settings(retrain.RECIPES["colmap"], retrain.Sources("x", "train", "y")), tmp_path)
-    assert "stage1" not in retrain.step_inputs(shipped.settings, 0)  # the colmap recipe's markers are as before
+    assert "stage1" not in retrain.step_inputs(shipped.settings, patches)  # the colmap recipe's markers are as before
     assert retrain._gen_config(shipped, "vertex").fusion is None
 
 
