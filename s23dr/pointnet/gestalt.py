@@ -77,7 +77,7 @@ def gestalt_classes(seg: np.ndarray) -> np.ndarray:
 def class_pixels(seg: np.ndarray, idx: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Rows and columns (int64, raster order) of the pixels of colour index ``idx`` in ``seg``, or None when ``idx``
     is not one of ``SPARSE_CLASSES``. The first call on an image lists every sparse class's pixels at once (one
-    ``nonzero`` over the image, kept in ``image_cache``)."""
+    ``cv2.findNonZero`` over the image, kept in ``image_cache``)."""
     if not (0 <= idx < len(_SPARSE) and _SPARSE[idx]):
         return None
     cache = image_cache(seg)
