@@ -165,6 +165,8 @@ def weight_files(folder: Path) -> list[Path]:
             raise BuildError(f"{folder}'s entry.json names a voting Stage-1 route, but {vote}.safetensors/.json "
                              f"are not both there (the recipe's package step puts them there)")
         files += found
+    if not (folder / "recipe.json").is_file():
+        log.warning("%s has no recipe.json: the model card cannot say how the weights were made", folder)
     return files
 
 
@@ -182,9 +184,6 @@ def _vote_net(folder: Path) -> Path | None:
     if vote is None or Path(vote.weights).is_absolute():
         return None
     return folder / vote.weights
-    if not (folder / "recipe.json").is_file():
-        log.warning("%s has no recipe.json: the model card cannot say how the weights were made", folder)
-    return files
 
 
 def is_synthetic(folder: Path, recipe: dict[str, Any] | None) -> bool | None:
