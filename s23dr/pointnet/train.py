@@ -222,7 +222,8 @@ def train_epoch(kind: str, fit: Fit, ds: PatchDataset, plan: EpochPlan, epoch: i
         for k, v in losses.items():
             sums[k] = sums.get(k, 0.0) + v.detach().float()
         if d.main and (i % 10 == 0 or i == plan.steps - 1):
-            bar.set_postfix(loss=f"{float(sums['loss']) / (i + 1):.4f}", lr=f"{fit.sched.get_last_lr()[0]:.2e}")
+            bar.set_postfix(loss=f"{float(sums['loss']) / (i + 1):.4f}", lr=f"{fit.sched.get_last_lr()[0]:.2e}",
+                            refresh=False)  # shown at the bar's own refresh, with its step count
     names = sorted(sums)
     mean = all_sum(torch.stack([sums[k] for k in names]).double().cpu(), d) / (plan.steps * d.world)
     return {f"train_{k}": float(v) for k, v in zip(names, mean)}
