@@ -11,9 +11,14 @@ once, and its intermediate results are re-assembled with GT-labelled decisions:
   ends lie within ``--radius`` of the two ends of one GT edge (a perfect EdgeNet);
 - *oracle edges, all pairs*: the same over all pairs of the entry's vertices (perfect
   proposals too);
+- *entry, perfect offsets*: the entry's wireframe with every vertex within ``--snap`` (the
+  VertexNet's label radius, 1 m) of a GT vertex moved onto the nearest one: what a perfect
+  offset head would add to the entry's own decisions;
 - *Stage-1 bound*: of all refined candidates, the nearest one to each GT vertex within
   ``--radius`` (a perfect vertex classifier), joined exactly by the GT edges (a perfect
-  Stage 3): the best any Stage 2/3 can do with these candidates.
+  Stage 3): the best any Stage 2/3 can do with these candidates;
+- *Stage-1 bound, unrefined*: the same over the candidates' centres (no offsets), so the gap
+  between the two is what the offset head gives at the bound.
 
 ``baseline`` (the official default) runs on the same rows, so every line also prints its
 ratio to it (issue 4's target: 1.8x).
@@ -58,6 +63,13 @@ def gt_edge_mask(pairs: np.ndarray, match: np.ndarray, gt: Wireframe) -> np.ndar
     return ok & np.isin(key(ends[:, 0], ends[:, 1]), key(gt.edges[:, 0], gt.edges[:, 1]))
 
 
+def snap_to_gt(wf: Wireframe, gt: Wireframe, radius: float) -> Wireframe:
+    """``wf`` with each vertex within ``radius`` of a GT vertex moved onto the nearest one (edges kept)."""
+    match = gt_matches(wf.vertices, gt, radius)
+    xyz = np.where((match >= 0)[:, None], gt.vertices[np.maximum(match, 0)], wf.vertices) if len(match) else wf.vertices
+    return Wireframe(xyz, wf.edges)
+
+
 def stage1_bound(xyz: np.ndarray, gt: Wireframe, radius: float) -> Wireframe:
     """The nearest candidate to each GT vertex (within ``radius``), joined by the GT edges among them."""
     match = gt_matches(xyz, gt, radius)
@@ -80,6 +92,7 @@ def main() -> None:
     add_members_arg(ap)
     ap.add_argument("--scenes", type=int, default=100, help="first N scenes")
     ap.add_argument("--radius", type=float, default=0.5, help="m: a vertex this close to a GT vertex is it")
+    ap.add_argument("--snap", type=float, default=1.0, help="m: perfect offsets move a vertex this close onto GT")
     ap.add_argument("--method", default="pointnet-fused-tuned", help="the entry's method (a pointnet pipeline)")
     ap.add_argument("--weights", help="weights folder (default: weights/)")
     args = ap.parse_args()
@@ -90,7 +103,7 @@ def main() -> None:
     entry.cfg = replace(entry.cfg, fallback=None)
     baseline = get_method("baseline")
     names = ("baseline", "entry (no fallback)", "oracle edges among proposals", "oracle edges, all pairs",
-             "Stage-1 bound")
+             "entry, perfect offsets", "Stage-1 bound", "Stage-1 bound, unrefined")
     scores: dict[str, list] = {k: [] for k in names}
 
     def add(name: str, wf: Wireframe, gt: Wireframe) -> None:
@@ -104,14 +117,17 @@ def main() -> None:
         add("baseline", baseline.predict(scene), gt)
         scored = entry.score(scene)
         cfg = entry.cfg
-        add("entry (no fallback)", entry.assemble(scored, cfg.vertex_threshold, cfg.edge_threshold), gt)
+        wf = entry.assemble(scored, cfg.vertex_threshold, cfg.edge_threshold)
+        add("entry (no fallback)", wf, gt)
         vertices, props, _eprob, _t = scored.by_vertex_set[entry.kept(scored.prob, cfg.vertex_threshold).tobytes()]
         match = gt_matches(vertices, gt, args.radius)
         add("oracle edges among proposals", Wireframe(vertices, props.pairs[gt_edge_mask(props.pairs, match, gt)]), gt)
         n = len(vertices)
         every = np.column_stack(np.triu_indices(n, 1)) if n > 1 else np.zeros((0, 2), np.int64)
         add("oracle edges, all pairs", Wireframe(vertices, every[gt_edge_mask(every, match, gt)]), gt)
+        add("entry, perfect offsets", snap_to_gt(wf, gt, args.snap) if not wf.is_empty else wf, gt)
         add("Stage-1 bound", stage1_bound(scored.xyz, gt, args.radius), gt)
+        add("Stage-1 bound, unrefined", stage1_bound(scored.cands.centers, gt, args.radius), gt)
     base = np.mean([r.hss for r in scores["baseline"]])
     print(f"{args.data}: {len(scores['baseline'])} scenes, match radius {args.radius} m")
     for name in names:

@@ -50,3 +50,11 @@ def test_stage1_bound_without_matches_is_the_empty_solution():
 def _nearest_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distance of each row of ``a`` to the nearest row of ``b``."""
     return np.linalg.norm(a[:, None] - b[None], axis=2).min(axis=1)
+
+
+def test_snap_to_gt_moves_only_the_vertices_within_the_radius_and_keeps_the_edges():
+    xyz = np.vstack([GT.vertices[:3] + np.array([0.7, 0.0, 0.0]), [[8.0, 3.0, 7.0], [30.0, 0.0, 0.0]]])
+    wf = oracle_bounds.snap_to_gt(Wireframe(xyz, np.array([[0, 1], [1, 2], [3, 4]])), GT, 1.0)
+    assert np.array_equal(wf.vertices[:3], GT.vertices[:3])  # 0.7 m off: moved onto their GT vertices
+    assert np.array_equal(wf.vertices[3:], xyz[3:])  # 2 m and 22 m off: left where they were
+    assert wf.edges.tolist() == [[0, 1], [1, 2], [3, 4]]
