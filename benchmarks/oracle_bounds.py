@@ -20,6 +20,10 @@ once, and its intermediate results are re-assembled with GT-labelled decisions:
 - *Stage-1 bound, unrefined*: the same over the candidates' centres (no offsets), so the gap
   between the two is what the offset head gives at the bound.
 
+It also prints how far the entry's vertices lie from the nearest GT vertex (the shares in
+0-0.25, 0.25-0.5, 0.5-0.75, 0.75-1, 1-2 m and beyond): those between ``--radius`` and
+``--snap`` are what perfect offsets rescue.
+
 ``baseline`` (the official default) runs on the same rows, so every line also prints its
 ratio to it (issue 4's target: 1.8x).
 """
@@ -66,8 +70,7 @@ def gt_edge_mask(pairs: np.ndarray, match: np.ndarray, gt: Wireframe) -> np.ndar
 def snap_to_gt(wf: Wireframe, gt: Wireframe, radius: float) -> Wireframe:
     """``wf`` with each vertex within ``radius`` of a GT vertex moved onto the nearest one (edges kept)."""
     match = gt_matches(wf.vertices, gt, radius)
-    xyz = np.where((match >= 0)[:, None], gt.vertices[np.maximum(match, 0)], wf.vertices) if len(match) else wf.vertices
-    return Wireframe(xyz, wf.edges)
+    return Wireframe(np.where((match >= 0)[:, None], gt.vertices[np.maximum(match, 0)], wf.vertices), wf.edges)
 
 
 def stage1_bound(xyz: np.ndarray, gt: Wireframe, radius: float) -> Wireframe:
@@ -105,6 +108,7 @@ def main() -> None:
     names = ("baseline", "entry (no fallback)", "oracle edges among proposals", "oracle edges, all pairs",
              "entry, perfect offsets", "Stage-1 bound", "Stage-1 bound, unrefined")
     scores: dict[str, list] = {k: [] for k in names}
+    distances: list[np.ndarray] = []  # per entry vertex, to the nearest GT vertex
 
     def add(name: str, wf: Wireframe, gt: Wireframe) -> None:
         if wf.is_empty or len(wf.vertices) < 2:
@@ -119,13 +123,15 @@ def main() -> None:
         cfg = entry.cfg
         wf = entry.assemble(scored, cfg.vertex_threshold, cfg.edge_threshold)
         add("entry (no fallback)", wf, gt)
+        if not wf.is_empty:
+            distances.append(cKDTree(gt.vertices).query(wf.vertices)[0])
         vertices, props, _eprob, _t = scored.by_vertex_set[entry.kept(scored.prob, cfg.vertex_threshold).tobytes()]
         match = gt_matches(vertices, gt, args.radius)
         add("oracle edges among proposals", Wireframe(vertices, props.pairs[gt_edge_mask(props.pairs, match, gt)]), gt)
         n = len(vertices)
         every = np.column_stack(np.triu_indices(n, 1)) if n > 1 else np.zeros((0, 2), np.int64)
         add("oracle edges, all pairs", Wireframe(vertices, every[gt_edge_mask(every, match, gt)]), gt)
-        add("entry, perfect offsets", snap_to_gt(wf, gt, args.snap) if not wf.is_empty else wf, gt)
+        add("entry, perfect offsets", snap_to_gt(wf, gt, args.snap), gt)
         add("Stage-1 bound", stage1_bound(scored.xyz, gt, args.radius), gt)
         add("Stage-1 bound, unrefined", stage1_bound(scored.cands.centers, gt, args.radius), gt)
     base = np.mean([r.hss for r in scores["baseline"]])
@@ -134,6 +140,11 @@ def main() -> None:
         r = np.asarray(scores[name])
         print(f"  {name:<30} HSS {r[:, 0].mean():.4f}  F1 {r[:, 1].mean():.4f}  IoU {r[:, 2].mean():.4f}  "
               f"x baseline {r[:, 0].mean() / base:.2f}")
+    d = np.concatenate(distances) if distances else np.zeros(0)
+    bins = np.array([0.0, 0.25, 0.5, 0.75, 1.0, 2.0, np.inf])
+    shares = np.histogram(d, bins)[0] / max(len(d), 1)
+    print(f"  entry vertices ({len(d)}) by distance (m) to the nearest GT vertex: "
+          + ", ".join(f"{a:g}-{b:g} {x:.3f}" for a, b, x in zip(bins[:-1], bins[1:], shares)))
 
 
 if __name__ == "__main__":
