@@ -147,3 +147,17 @@ def test_ddp_two_processes_gloo(vertex_shards, tmp_path):
     meta = load_header(out / "checkpoints" / "last.json")["meta"]
     assert meta["epoch"] == 1 and meta["world_size"] == 2 and len(meta["history"]) == 1
     assert (out / "vertex.safetensors").exists()
+
+
+def test_cli_vertex_source_flag_patches_need_and_take_the_flag(tmp_path):
+    from s23dr.pointnet.train import main
+
+    data = synthetic_patches("vertex", 64, 64, seed=3)
+    data["points"] = torch.cat([data["points"], torch.ones_like(data["points"][..., :1])], dim=-1)  # + the flag
+    write_shards(data, tmp_path / "train")
+    args = ["vertex", "--data", str(tmp_path / "train"), "--config", "tiny", "--val-fraction", "0.25",
+            "--out", str(tmp_path / "out"), "--device", "cpu"]
+    with pytest.raises(ValueError, match="--source-flag"):
+        main(args)
+    main([*args, "--source-flag"])
+    assert load_header(tmp_path / "out" / "vertex.json")["config"]["in_channels"] == 12

@@ -49,6 +49,7 @@ from tqdm import tqdm
 from .config import (AUGMENTATIONS, CONFIGS, EDGE_FEATURES, AugmentConfig, EdgeNetConfig, Preset, TrainConfig,
                      VertexNetConfig, from_dict, get_preset, to_dict)
 from .models import build_model
+from .patches import VERTEX_CHANNELS
 from .train_bench import benchmark, reference_gflops
 from .train_data import (OPTIONAL, REQUIRED, XYZ, PatchDataset, augment_batch, balanced_pool, epoch_batches,
                          load_shards, open_shards, sample_points, shard_files, split_tail, synthetic_patches,
@@ -124,7 +125,9 @@ def make_datasets(kind: str, data: str | os.PathLike, val: str | os.PathLike | N
         train_ds, val_ds = split_tail(full, tconf.val_fraction)
     if full.channels != mconf.in_channels:
         hint = (f" (features {mconf.features!r}: make the patches with dataset_gen --edge-features {mconf.features}, "
-                f"or train with --edge-features matching them)") if kind == "edge" else ""
+                f"or train with --edge-features matching them)") if kind == "edge" else (
+            " (patches with the point-source flag, as the fused recipes make them: train with --source-flag)"
+            if full.channels == VERTEX_CHANNELS + 1 else "")
         raise ValueError(f"{kind} patches have {full.channels} channels, the model expects {mconf.in_channels}{hint}")
     return train_ds, val_ds
 
@@ -376,6 +379,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--w-offset", type=float, help="weight of the vertex offset loss")
     ap.add_argument("--edge-features", choices=sorted(EDGE_FEATURES),
                     help="EdgeNet patch features (default: the config's, xyz_rgb as the paper)")
+    ap.add_argument("--source-flag", action="store_true",
+                    help="VertexNet: patches with the point-source flag (12 channels, as the fused recipes make them)")
     ap.add_argument("--n-points", type=int, help="points per patch fed to the net (default: the config's)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
     ap.add_argument("--augment", nargs="+", choices=[*AUGMENTATIONS, "all", "none"])
@@ -403,6 +408,10 @@ def main(argv: list[str] | None = None) -> None:
         if args.kind != "edge":
             ap.error("--edge-features is for the edge net")
         model_overrides = {"features": args.edge_features, "in_channels": EDGE_FEATURES[args.edge_features]}
+    if args.source_flag:
+        if args.kind != "vertex":
+            ap.error("--source-flag is for the vertex net (the edge net's is in --edge-features)")
+        model_overrides["in_channels"] = VERTEX_CHANNELS + 1
     if args.n_points:
         model_overrides["n_points"] = args.n_points
     train(args.kind, args.data, args.out, args.config, val=args.val, epochs=args.epochs, resume=args.resume,
