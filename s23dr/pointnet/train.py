@@ -23,8 +23,8 @@ memory without blocking, and starts DataLoader workers with ``spawn``. The loop 
 
     python -m s23dr.pointnet.train vertex --data patches/vertex/train --val patches/vertex/val \\
         --config cpu --out runs/vertex_cpu
-    python -m s23dr.pointnet.train vertex --data runs/NAME/patches/vertex --config cpu --n-points 256 \
-        --source-flag --out O     # a fused recipe's patches (the point-source flag: 12 channels)
+    python -m s23dr.pointnet.train vertex --data runs/NAME/patches/vertex --config cpu --source-flag \
+        --out O     # a fused recipe's patches (the point-source flag: 12 channels)
     torchrun --standalone --nproc_per_node 2 -m s23dr.pointnet.train edge --data D --out O
     python -m s23dr.pointnet.train vertex --config paper --bench   # time forward+backward
 """
