@@ -23,7 +23,7 @@ memory without blocking, and starts DataLoader workers with ``spawn``. The loop 
 
     python -m s23dr.pointnet.train vertex --data patches/vertex/train --val patches/vertex/val \\
         --config cpu --out runs/vertex_cpu
-    python -m s23dr.pointnet.train vertex --data runs/NAME/patches/vertex --config cpu --source-flag \
+    python -m s23dr.pointnet.train vertex --data runs/NAME/patches/vertex --config cpu --source-flag \\
         --out O     # a fused recipe's patches (the point-source flag: 12 channels)
     torchrun --standalone --nproc_per_node 2 -m s23dr.pointnet.train edge --data D --out O
     python -m s23dr.pointnet.train vertex --config paper --bench   # time forward+backward
@@ -126,10 +126,13 @@ def make_datasets(kind: str, data: str | os.PathLike, val: str | os.PathLike | N
     else:
         train_ds, val_ds = split_tail(full, tconf.val_fraction)
     if full.channels != mconf.in_channels:
-        hint = (f" (features {mconf.features!r}: make the patches with dataset_gen --edge-features {mconf.features}, "
-                f"or train with --edge-features matching them)") if kind == "edge" else (
-            " (patches with the point-source flag, as the fused recipes make them: train with --source-flag)"
-            if full.channels == VERTEX_CHANNELS + 1 else "")
+        if kind == "edge":
+            hint = (f" (features {mconf.features!r}: make the patches with dataset_gen --edge-features "
+                    f"{mconf.features}, or train with --edge-features matching them)")
+        elif full.channels == VERTEX_CHANNELS + 1:
+            hint = " (patches with the point-source flag, as the fused recipes make them: train with --source-flag)"
+        else:
+            hint = ""
         raise ValueError(f"{kind} patches have {full.channels} channels, the model expects {mconf.in_channels}{hint}")
     return train_ds, val_ds
 
