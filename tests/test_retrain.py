@@ -197,6 +197,25 @@ def test_from_redoes_the_later_steps_and_changed_settings_stop(smoke_run, source
         retrain.main(smoke_args(source, out) + ["--tune-data", str(source / "validation"), "--tune-split", "val"])
 
 
+def test_w_offset_reaches_the_vertex_net_and_its_record(smoke_run, source, tmp_path):
+    """``--w-offset`` is the VertexNet's setting alone: it changes ``vertex_train`` (so an old run asks for
+    ``--from vertex_train``), and the net trained by the step carries it in its preset."""
+    import shutil
+
+    from s23dr.pointnet.weights import load_header
+
+    with pytest.raises(SystemExit, match="--from vertex_train"):
+        retrain.main(smoke_args(source, smoke_run[0]) + ["--w-offset", "5"])
+    settings = retrain.settings_from(retrain.RECIPES["colmap"], retrain.Sources(
+        str(source), "train", None, "validation"), "cpu", epochs=1, batch_size=16, w_offset=5.0)
+    assert settings.recipe.vertex_train.w_offset == 5.0 and settings.recipe.edge_train.w_offset is None
+    out = tmp_path / "run"
+    shutil.copytree(smoke_run[0], out)
+    shutil.rmtree(out / "vertex")
+    retrain.step_vertex_train(retrain.Run(settings, out, progress=False))
+    assert load_header(out / "vertex" / "vertex")["meta"]["preset"]["train"]["w_offset"] == 5.0
+
+
 def test_interrupted_training_resumes_from_its_checkpoint(smoke_run, source, tmp_path):
     """Without its marker, the VertexNet step continues from ``checkpoints/last`` (here: already at its last epoch)."""
     out = smoke_run[0]

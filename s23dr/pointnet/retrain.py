@@ -106,6 +106,7 @@ class TrainStep:
     val_fraction: float = 0.1
     batch_size: int | None = None
     edge_features: str | None = None  # EdgeNet only: the patch features it reads
+    w_offset: float | None = None  # VertexNet only: the offset loss's weight (None: the config's, 1)
 
 
 @dataclass(frozen=True)
@@ -352,6 +353,8 @@ def _train(run: Run, kind: str) -> dict[str, Any]:
     overrides: dict[str, Any] = {"val_fraction": step.val_fraction}
     if step.batch_size is not None:
         overrides["batch_size"] = step.batch_size
+    if step.w_offset is not None:
+        overrides["w_offset"] = step.w_offset
     final = train(kind, run.out / "patches" / kind, out, run.settings.recipe.config, epochs=step.epochs,
                   resume=resume, overrides=overrides, model_overrides=model_overrides, device=run.device)
     meta = load_header(final)["meta"]
@@ -638,11 +641,13 @@ def write_recipe(run: Run) -> Path:
 
 
 def settings_from(recipe: Recipe, sources: Sources, config: str | None = None, epochs: int | None = None,
-                  batch_size: int | None = None) -> Settings:
+                  batch_size: int | None = None, w_offset: float | None = None) -> Settings:
     """The recipe with the command line's overrides (``config``; ``epochs`` of every training, ``batch_size`` of
-    both nets')."""
+    both nets', ``w_offset`` of the VertexNet's)."""
     if config is not None:
         recipe = dataclasses.replace(recipe, config=config)
+    if w_offset is not None:
+        recipe = dataclasses.replace(recipe, vertex_train=dataclasses.replace(recipe.vertex_train, w_offset=w_offset))
     changes = {k: v for k, v in {"epochs": epochs, "batch_size": batch_size}.items() if v is not None}
     if changes:
         recipe = dataclasses.replace(recipe, vertex_train=dataclasses.replace(recipe.vertex_train, **changes),
@@ -697,6 +702,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, help="epochs of every training (smoke runs)")
     ap.add_argument("--limit", type=int, help="samples per split (smoke runs)")
     ap.add_argument("--batch-size", type=int, help="batch of both trainings (smoke runs on a few scenes)")
+    ap.add_argument("--w-offset", type=float, help="the VertexNet's offset loss weight (default: the recipe's)")
     ap.add_argument("--from", dest="start", choices=STEP_NAMES, help="redo this step and the later ones")
     ap.add_argument("--workers", type=int, help="processes for patches and the sweep (default: all cores)")
     ap.add_argument("--threads", type=int, help="torch CPU threads")
@@ -712,7 +718,7 @@ def main(argv: list[str] | None = None) -> int:
     config = a.config or ("paper" if cuda else None)
     sources = Sources(a.data, a.split, a.tune_data, a.tune_split, a.limit)
     try:
-        settings = settings_from(RECIPES[a.recipe], sources, config, a.epochs, a.batch_size)
+        settings = settings_from(RECIPES[a.recipe], sources, config, a.epochs, a.batch_size, a.w_offset)
     except ValueError as exc:
         ap.error(str(exc))
     workers = a.workers or len(os.sched_getaffinity(0))
