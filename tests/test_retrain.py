@@ -204,6 +204,8 @@ def test_w_offset_reaches_the_vertex_net_and_its_record(smoke_run, source, tmp_p
 
     from s23dr.pointnet.weights import load_header
 
+    marker = json.loads((smoke_run[0] / "steps" / "vertex_train.json").read_text())
+    assert "w_offset" not in marker["inputs"]["vertex_train"]  # unset: the markers of runs made before the setting
     with pytest.raises(SystemExit, match="--from vertex_train"):
         retrain.main(smoke_args(source, smoke_run[0]) + ["--w-offset", "5"])
     settings = retrain.settings_from(retrain.RECIPES["colmap"], retrain.Sources(

@@ -497,6 +497,14 @@ def _src(s: Settings) -> dict[str, Any]:
     return out
 
 
+def _training(step: TrainStep) -> dict[str, Any]:
+    """A training step's settings, without ``w_offset`` where it is unset (so that earlier runs' markers still match)."""
+    out = dataclasses.asdict(step)
+    if out["w_offset"] is None:
+        del out["w_offset"]
+    return out
+
+
 STEPS: tuple[Step, ...] = (
     Step("vote", step_vote, False, ("vote",),
          lambda s: {**_src(s), "tune_data": s.sources.tune[0], "tune_split": s.sources.tune[1],
@@ -504,11 +512,11 @@ STEPS: tuple[Step, ...] = (
     Step("vertex_patches", step_vertex_patches, True, ("patches/vertex",),
          lambda s: {**_src(s), "vertex_patches": dataclasses.asdict(s.recipe.vertex_patches)}),
     Step("vertex_train", step_vertex_train, True, ("vertex",),
-         lambda s: {"vertex_train": dataclasses.asdict(s.recipe.vertex_train)}),
+         lambda s: {"vertex_train": _training(s.recipe.vertex_train)}),
     Step("edge_patches", step_edge_patches, True, ("patches/edge",),
          lambda s: {"edge_patches": dataclasses.asdict(s.recipe.edge_patches)}),
     Step("edge_train", step_edge_train, True, ("edge",),
-         lambda s: {"edge_train": dataclasses.asdict(s.recipe.edge_train)}),
+         lambda s: {"edge_train": _training(s.recipe.edge_train)}),
     Step("package", step_package, False, ("weights",), lambda s: {"entry_method": s.recipe.entry_method}),
     Step("tune", step_tune, False, ("tune", "weights/pointnet_tuned.json"),
          lambda s: {"tune_data": s.sources.tune[0], "tune_split": s.sources.tune[1], "tune_limit": s.sources.limit,
