@@ -218,6 +218,17 @@ def test_w_offset_reaches_the_vertex_net_and_its_record(smoke_run, source, tmp_p
     assert load_header(out / "vertex" / "vertex")["meta"]["preset"]["train"]["w_offset"] == 5.0
 
 
+def test_the_shipped_weights_are_the_default_recipes_output():
+    """``weights/recipe.json`` holds every setting its run used: they are ``RECIPES[DEFAULT_RECIPE]``'s, so the
+    README's retrain command (no flags but the sources) makes the shipped entry again, and a changed recipe
+    without a retrain of ``weights/`` fails here."""
+    rec = json.loads((ROOT / "weights" / "recipe.json").read_text())
+    assert rec["recipe"] == retrain.DEFAULT_RECIPE
+    want = json.loads(json.dumps(dataclasses.asdict(retrain.RECIPES[retrain.DEFAULT_RECIPE])))
+    assert rec["settings"]["recipe"] == want
+    assert rec["settings"]["recipe"]["vertex_train"]["w_offset"] == 5.0  # the 5x offset loss (RESULTS section 9)
+
+
 def test_interrupted_training_resumes_from_its_checkpoint(smoke_run, source, tmp_path):
     """Without its marker, the VertexNet step continues from ``checkpoints/last`` (here: already at its last epoch)."""
     out = smoke_run[0]

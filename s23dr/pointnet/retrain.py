@@ -11,8 +11,8 @@ A recipe (``RECIPES``, hloc ``confs`` style) is a frozen ``Recipe``: every setti
 step. ``fused-3d`` (the default, ``DEFAULT_RECIPE``) made today's ``weights/``: ``colmap``'s steps over
 the Stage-1 route ``fused-3d`` (depth fused into the cloud's holes, the Gestalt edge strokes lifted to 3D
 lines merged across views, their ends and crossings beside the dots; issue 19, docs/RESULTS.md §9), the
-point-source flag a feature of both nets, the sweep over ``pointnet-fused-mv``, the entry
-``pointnet-fused-tuned``; the package step writes the route into ``entry.json``. ``fused`` is the same over
+point-source flag a feature of both nets, the VertexNet's offset loss weighed 5x, the sweep over
+``pointnet-fused-mv``, the entry ``pointnet-fused-tuned``; the package step writes the route into ``entry.json``. ``fused`` is the same over
 ``fused-lines`` (the 2D stroke ends; the entry before it, ``weights/fused-lines``), and ``colmap`` holds the
 commands that made the COLMAP-only entry (``weights/colmap``, docs/RESULTS.md §4):
 
@@ -177,8 +177,11 @@ RECIPES: dict[str, Recipe] = {
                     tune=TuneStep(method="pointnet-fused-mv"), entry_method="pointnet-fused-tuned"),
 }
 # the same over the route with the Gestalt lines lifted to 3D and merged across views (lines3d.py): its corners
-# join the line-end candidates; the package step writes the route into entry.json, which the fused methods read
-RECIPES["fused-3d"] = dataclasses.replace(RECIPES["fused"], name="fused-3d", stage1="fused-3d")
+# join the line-end candidates; the package step writes the route into entry.json, which the fused methods read.
+# Its VertexNet weighs the offset loss 5x (held-out offset error 0.376 m against 0.409 m at weight 1, and a higher
+# HSS on every validation set: RESULTS section 9, fifth session)
+RECIPES["fused-3d"] = dataclasses.replace(RECIPES["fused"], name="fused-3d", stage1="fused-3d",
+                                          vertex_train=TrainStep(w_offset=5.0))
 # and with the learned vote candidates beside them (vote/, docs/notes_vote.md): the vote net is trained first, on
 # the same rows, and ships in the entry's weights/vote/; in no shipped entry (Stage 1 over the 2x-colmap candidate
 # bound and the 0.5 s budget, RESULTS section 9)
