@@ -12,9 +12,10 @@ step. ``fused-3d`` (the default, ``DEFAULT_RECIPE``) made today's ``weights/``: 
 the Stage-1 route ``fused-3d`` (depth fused into the cloud's holes, the Gestalt edge strokes lifted to 3D
 lines merged across views, their ends and crossings beside the dots; issue 19, docs/RESULTS.md §9), the
 point-source flag a feature of both nets, the VertexNet's offset loss weighed 5x, the sweep over
-``pointnet-fused-mv``, the entry ``pointnet-fused-tuned``; the package step writes the route into ``entry.json``. ``fused`` is the same over
-``fused-lines`` (the 2D stroke ends; the entry before it, ``weights/fused-lines``), and ``colmap`` holds the
-commands that made the COLMAP-only entry (``weights/colmap``, docs/RESULTS.md §4):
+``pointnet-fused-mv``, the entry ``pointnet-fused-tuned``; the package step writes the route into
+``entry.json``. ``fused`` is the same over ``fused-lines`` (the 2D stroke ends; the entry before it,
+``weights/fused-lines``), and ``colmap`` holds the commands that made the COLMAP-only entry
+(``weights/colmap``, docs/RESULTS.md §4):
 
 0. ``vote``:           only for a route with learned vote candidates (``fused-3d-vote``): the vote net
    (``vote/train.py``) on the training rows, its epoch chosen on the tune rows; the patch steps use it and
