@@ -125,7 +125,7 @@ def main() -> None:
         add("entry (no fallback)", wf, gt)
         if not wf.is_empty:
             distances.append(cKDTree(gt.vertices).query(wf.vertices)[0])
-        vertices, props, _eprob, _t = scored.by_vertex_set[entry.kept(scored.prob, cfg.vertex_threshold).tobytes()]
+        vertices, props, _eprob, _t = scored.by_vertex_set[entry.kept(scored.prob, cfg.vertex_threshold, scored.views).tobytes()]
         match = gt_matches(vertices, gt, args.radius)
         add("oracle edges among proposals", Wireframe(vertices, props.pairs[gt_edge_mask(props.pairs, match, gt)]), gt)
         n = len(vertices)

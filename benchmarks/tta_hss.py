@@ -47,9 +47,9 @@ def measure(rows: list, method: Any, counts: list[int]) -> dict[int, dict[str, A
             for n in counts:
                 method.cfg = replace(base, tta_rotations=n)
                 t0 = time.perf_counter()
-                xyz, prob = method.refine(ref.ctx, ref.cands, np.random.default_rng(base.seed))
+                xyz, prob, views = method.refine(ref.ctx, ref.cands, np.random.default_rng(base.seed))
                 out[n]["seconds"].append(time.perf_counter() - t0)
-                scored = replace(ref, xyz=xyz, prob=prob, by_vertex_set={}, fallback=None)
+                scored = replace(ref, xyz=xyz, prob=prob, views=views, by_vertex_set={}, fallback=None)
                 wf = method.assemble(scored, base.vertex_threshold, base.edge_threshold)
                 r = hss(wf.vertices, wf.edges, scene.gt.vertices, scene.gt.edges)
                 out[n]["scores"].append((r.hss, r.f1, r.iou))

@@ -128,7 +128,10 @@ def test_pipeline_and_training_data_triangulate_the_same_vertices(tmp_path):
     mv = MultiViewConfig()
     s0 = PointNetPipeline(plain).score(scene)
     s1 = PointNetPipeline(replace(plain, multiview=mv)).score(scene)
-    np.testing.assert_allclose(s1.xyz, triangulate(scene, s0.xyz, mv)[0])
+    tri = triangulate(scene, s0.xyz, mv)
+    np.testing.assert_allclose(s1.xyz, tri[0])
+    np.testing.assert_array_equal(s1.views, tri[1])  # what the merge weighs
+    assert not s0.views.any()
     np.testing.assert_allclose(s1.prob, s0.prob)
     assert not np.allclose(s1.xyz, s0.xyz)  # the tiny scene's dots move some vertices
 
@@ -142,3 +145,30 @@ def test_pipeline_and_training_data_triangulate_the_same_vertices(tmp_path):
 
     s2 = PointNetPipeline(replace(plain, multiview=replace(mv, candidates=True))).score(scene)
     assert len(s2.cands) >= len(s0.cands) and s2.cands.from_depth[len(s0.cands):].all()
+
+
+def test_triangulated_vertices_win_the_merge_and_untriangulated_ones_need_more_confidence():
+    """``merge_view_weight`` weighs a vertex by its triangulation views, ``untriangulated_threshold`` drops weak
+    untriangulated ones; both off (the paper's merge by probability) by default, on in the fused entry."""
+    from dataclasses import replace
+
+    from s23dr.methods import get_method
+    from s23dr.pointnet.predict import FUSED_MERGE, PipelineConfig, PointNetPipeline
+
+    xyz = np.array([[0.0, 0, 0], [0.7, 0, 0], [5.0, 0, 0]])
+    prob = np.array([0.9, 0.6, 0.65])
+    views = np.array([0, 4, 0])
+    paper = PointNetPipeline(PipelineConfig())
+    keep = paper.kept(prob, 0.5, views)
+    assert keep.all() and len(paper.merged(xyz, prob, None, keep, views)) == 3  # 0.7 m apart: two vertices
+    new = PointNetPipeline(PipelineConfig(merge_distance=0.8, merge_view_weight=2.0, untriangulated_threshold=0.7))
+    keep = new.kept(prob, 0.5, views)
+    assert keep.tolist() == [True, True, False]  # the lone untriangulated 0.65 goes
+    merged = new.merged(xyz, prob, None, keep, views)
+    w = 0.6 * 5.0**2  # the four-view vertex outweighs the more probable untriangulated one
+    np.testing.assert_allclose(merged, [[0.7 * w / (w + 0.9), 0, 0]])
+    by_prob = PointNetPipeline(replace(new.cfg, merge_view_weight=0.0)).merged(xyz, prob, None, keep, views)
+    np.testing.assert_allclose(by_prob, [[0.7 * 0.6 / 1.5, 0, 0]])
+    assert new.kept(prob, 0.5).all()  # no views known (a scored scene made elsewhere): the vertex threshold alone
+    cfg = get_method("pointnet-fused-tuned").cfg
+    assert {k: getattr(cfg, k) for k in FUSED_MERGE} == FUSED_MERGE

@@ -88,6 +88,13 @@ class PipelineConfig:
     #: from the Gestalt vertex dots; None = off
     multiview: MultiViewConfig | None = None
     merge_distance: float = 0.5  # m: refined vertices closer than this are merged (greedy, by confidence)
+    #: merge weight = probability * (1 + views the vertex was triangulated from) ** this (not in the paper; 0: the
+    #: probability alone): a vertex the dots of many views placed absorbs the less certain ones near it, and moves
+    #: least in the weighted mean
+    merge_view_weight: float = 0.0
+    #: a vertex triangulated from no view's dots is kept only at this probability or more (and at the vertex
+    #: threshold; not in the paper; None: the vertex threshold alone)
+    untriangulated_threshold: float | None = None
     #: edges by Gestalt support (no EdgeNet): proposals with ``score`` (pairs.py) at least this;
     #: 1.4 is best among 0.9..1.5 on 25 synthetic val scenes of each variant (not in the paper)
     noclass_min_score: float = 1.4
@@ -201,15 +208,18 @@ class PointNetPipeline:
 
     # ------------------------------------------------------------------ stages
 
-    def refine(self, ctx: SceneContext, cands: Candidates, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Stage 2 for every candidate: refined positions (K, 3) and is-vertex probabilities (K,).
+    def refine(self, ctx: SceneContext, cands: Candidates, rng: np.random.Generator
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stage 2 for every candidate: refined positions (K, 3), is-vertex probabilities (K,) and the
+        number of views each was triangulated from (K,; 0 = not triangulated, or no ``multiview``).
 
         Without the vertex classifier: the candidate centres, probability 1, and the member
         count as the merge weight is used instead (see ``assemble``).
         """
         cfg = self.cfg
+        views = np.zeros(len(cands), np.int64)
         if not cfg.use_vertex_classifier or len(cands) == 0:
-            return cands.centers.copy(), np.ones(len(cands))
+            return cands.centers.copy(), np.ones(len(cands)), views
         net = self.vertex_net
         patch_cfg = replace(cfg.vertex_patch, source_flag=net.conf.in_channels > VERTEX_CHANNELS)  # as trained
         patches = vertex_patches(ctx, cands.centers, [cands.get(k) for k in range(len(cands))], patch_cfg,
@@ -219,8 +229,8 @@ class PointNetPipeline:
         if cfg.apply_offsets:
             xyz += ctx.from_frame(np.clip(offset, -cfg.max_offset, cfg.max_offset))
         if cfg.multiview is not None:
-            xyz = triangulate(ctx.scene, xyz, cfg.multiview)[0]
-        return xyz, sigmoid(logit)
+            xyz, views = triangulate(ctx.scene, xyz, cfg.multiview)
+        return xyz, sigmoid(logit), views
 
     def vertex_outputs(self, net, patches) -> tuple[np.ndarray, np.ndarray]:
         """VertexNet offsets (K, 3) and logits (K,), averaged over ``tta_rotations`` turns about +z.
@@ -252,21 +262,36 @@ class PointNetPipeline:
         (logit,) = self._run(net, patches.points, patches.n_valid)
         return sigmoid(logit)
 
-    def kept(self, prob: np.ndarray, vertex_threshold: float) -> np.ndarray:
-        """Which refined candidates are vertices (all of them without the vertex classifier)."""
-        return prob >= vertex_threshold if self.cfg.use_vertex_classifier else np.ones(len(prob), bool)
+    def kept(self, prob: np.ndarray, vertex_threshold: float, views: np.ndarray | None = None) -> np.ndarray:
+        """Which refined candidates are vertices (all of them without the vertex classifier); with ``views``
+        (triangulation views per candidate) the untriangulated ones need ``untriangulated_threshold`` too."""
+        if not self.cfg.use_vertex_classifier:
+            return np.ones(len(prob), bool)
+        keep = prob >= vertex_threshold
+        t0 = self.cfg.untriangulated_threshold
+        if t0 is not None and views is not None:
+            keep &= (views > 0) | (prob >= t0)
+        return keep
 
-    def merged(self, xyz: np.ndarray, prob: np.ndarray, cands: Candidates, keep: np.ndarray) -> np.ndarray:
-        """The kept refined candidates merged within ``merge_distance`` (weights: probability, or member count)."""
-        weight = prob[keep] if self.cfg.use_vertex_classifier else cands.sizes()[keep].astype(np.float64)
-        return merge_vertices(xyz[keep], weight, self.cfg.merge_distance)[0]
+    def merged(self, xyz: np.ndarray, prob: np.ndarray, cands: Candidates, keep: np.ndarray,
+               views: np.ndarray | None = None) -> np.ndarray:
+        """The kept refined candidates merged within ``merge_distance`` (weights: probability times
+        ``(1 + views) ** merge_view_weight``, or member count without the vertex classifier)."""
+        cfg = self.cfg
+        if not cfg.use_vertex_classifier:
+            weight = cands.sizes()[keep].astype(np.float64)
+        else:
+            weight = prob[keep]
+            if cfg.merge_view_weight and views is not None:
+                weight = weight * (1.0 + views[keep]) ** cfg.merge_view_weight
+        return merge_vertices(xyz[keep], weight, cfg.merge_distance)[0]
 
     def vertices(self, ctx: SceneContext, cands: Candidates, rng: np.random.Generator,
                  vertex_threshold: float | None = None) -> np.ndarray:
         """Stage 2 end to end: the wireframe's vertices from the candidates (what Stage 3 pairs up)."""
-        xyz, prob = self.refine(ctx, cands, rng)
+        xyz, prob, views = self.refine(ctx, cands, rng)
         thr = self.cfg.vertex_threshold if vertex_threshold is None else vertex_threshold
-        return self.merged(xyz, prob, cands, self.kept(prob, thr))
+        return self.merged(xyz, prob, cands, self.kept(prob, thr, views), views)
 
     # ------------------------------------------------------------------ ThresholdPipeline protocol
 
@@ -280,18 +305,18 @@ class PointNetPipeline:
         if mv is not None and mv.candidates and self.cfg.use_vertex_classifier:
             cands = concat_candidates(cands, dot_candidates(scene, cands.centers, mv))
         t1 = time.perf_counter()
-        xyz, prob = self.refine(ctx, cands, np.random.default_rng(self.cfg.seed))
+        xyz, prob, views = self.refine(ctx, cands, np.random.default_rng(self.cfg.seed))
         t2 = time.perf_counter()
-        return ScoredScene(ctx, cands, xyz, prob, {"t_candidates": t1 - t0, "t_vertices": t2 - t1})
+        return ScoredScene(ctx, cands, xyz, prob, {"t_candidates": t1 - t0, "t_vertices": t2 - t1}, views=views)
 
     def assemble(self, scored: "ScoredScene", vertex_threshold: float, edge_threshold: float) -> Wireframe:
         """The wireframe of ``scored`` at the two thresholds (equal to ``predict`` with them configured)."""
         cfg = self.cfg
-        keep = self.kept(scored.prob, vertex_threshold)
+        keep = self.kept(scored.prob, vertex_threshold, scored.views)
         key = keep.tobytes()
         if key not in scored.by_vertex_set:
             t0 = time.perf_counter()
-            vertices = self.merged(scored.xyz, scored.prob, scored.cands, keep)
+            vertices = self.merged(scored.xyz, scored.prob, scored.cands, keep, scored.views)
             props = propose_pairs(scored.ctx, vertices, cfg.pairs)
             t1 = time.perf_counter()
             eprob = self.edge_probabilities(scored.ctx, vertices, props, np.random.default_rng(cfg.seed + 1))
@@ -346,6 +371,7 @@ class ScoredScene:
     times: dict[str, float]
     by_vertex_set: dict[bytes, tuple] = field(default_factory=dict)
     fallback: Wireframe | None = None  # the fallback method's wireframe, once asked for
+    views: np.ndarray | None = None  # (K,) views each candidate was triangulated from (None: unknown, as 0)
 
 
 def pipeline(name: str, **overrides) -> PointNetPipeline:
@@ -441,15 +467,23 @@ def _fused_plain() -> PointNetPipeline:
     return _fused("pointnet-fused")
 
 
+#: the merge and keep settings of ``pointnet-fused-mv`` / ``-tuned`` (not in the paper; issue 19, RESULTS §9, sixth
+#: session): refined vertices within 0.8 m merged, weighted by probability * (1 + triangulation views) ** 2, and an
+#: untriangulated vertex kept at probability 0.7 or more. Chosen on the 120 tune scenes at the thresholds then tuned
+#: (the shipped nets: 0.5881 -> 0.5997 mean HSS there); half of the entry's kept vertices 0.5-1.5 m from a GT vertex
+#: were duplicates of a nearer one, most of the rest untriangulated
+FUSED_MERGE = {"merge_distance": 0.8, "merge_view_weight": 2.0, "untriangulated_threshold": 0.7}
+
+
 @register("pointnet-fused-mv")
 def _fused_mv() -> PointNetPipeline:
-    return _fused("pointnet-fused-mv", tta_rotations=FUSED_TTA_ROTATIONS, multiview=MULTIVIEW)
+    return _fused("pointnet-fused-mv", tta_rotations=FUSED_TTA_ROTATIONS, multiview=MULTIVIEW, **FUSED_MERGE)
 
 
 @register("pointnet-fused-tuned")
 def _fused_tuned() -> PointNetPipeline:
-    return _fused("pointnet-fused-tuned", tta_rotations=FUSED_TTA_ROTATIONS, multiview=MULTIVIEW, **load_thresholds(),
-                  fallback=SPARSE_FALLBACK)
+    return _fused("pointnet-fused-tuned", tta_rotations=FUSED_TTA_ROTATIONS, multiview=MULTIVIEW, **FUSED_MERGE,
+                  **load_thresholds(), fallback=SPARSE_FALLBACK)
 
 
 @register("pointnet-noclass")
