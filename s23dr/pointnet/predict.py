@@ -21,8 +21,9 @@ Not in the paper: ``pointnet-tta`` is ``pointnet`` with VertexNet's outputs aver
 --save-thresholds``, from a split other than the one it is then measured on), with the
 sparse-scene fallback: where fewer than two edges survive (a COLMAP cloud too sparse for
 Stage 1) it returns ``baseline-tuned``'s wireframe, which lifts the Gestalt vertices with the
-depth maps instead. The paper's rows keep its 0.59 / 0.65, no rotations, no triangulation and
-no fallback.
+depth maps instead. The fused entry (``pointnet-fused-mv`` / ``-tuned``) also merges by
+triangulation views and drops weak untriangulated vertices (``FUSED_MERGE``). The paper's rows
+keep its 0.59 / 0.65, no rotations, no triangulation, its merge and no fallback.
 
 Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
 ``weights/edge_net`` by default) on first use; the patch sizes follow the loaded models'
