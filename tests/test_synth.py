@@ -166,6 +166,43 @@ def test_gt_vertices_land_on_gestalt_vertex_dots():
     assert hits / total > 0.7, (hits, total)  # the rest: missed dots, vertices hidden by the house
 
 
+def test_gt_vertex_views_count_the_views_that_draw_the_vertex_dot():
+    """``stats["gt_vertex_views"]`` counts the views whose Gestalt image shows a vertex: with no dots missed,
+    jittered or made up, a dot-class vertex shown by a view has its dot at its (true) projection there,
+    and a vertex no view shows has none anywhere."""
+    from dataclasses import replace
+
+    cfg = replace(LIGHT, miss_dot_prob=0.0, occluded_miss_prob=0.0, dot_jitter_px=0.0, occluded_jitter_px=0.0,
+                  spurious_blob_rate=0.0)
+    dot = [np.array(GESTALT[c]) for c in VERTEX_CLASSES]
+    agree = checked = hidden = 0
+    for seed in range(3):
+        s = make_scene(seed, "2025", SIZE, cfg)
+        gv = np.asarray(s.row["wf_vertices"], dtype=np.float64)
+        views, clear = s.stats["gt_vertex_views"], s.stats["gt_vertex_views_clear"]
+        assert views.shape == clear.shape == (len(gv),)
+        assert (clear <= views).all() and (views <= len(s.true_cams)).all()
+        drawn = np.zeros(len(gv), np.int64)
+        for img, cam in zip(s.row["gestalt"], s.true_cams):
+            g = np.asarray(img)
+            mask = np.zeros(g.shape[:2], dtype=bool)
+            for c in dot:
+                mask |= np.all(g == c, axis=-1)
+            uv, z = cam.project(gv)
+            ok = cam.in_image(uv, z)
+            ij = np.clip(np.round(uv[ok]).astype(int), 0, [SIZE[0] - 1, SIZE[1] - 1])
+            drawn[ok] += mask[ij[:, 1], ij[:, 0]]
+        kind = np.asarray(scene.house_source(scene.scene_rng(seed, "2025").spawn(7)[0])[0].wf_vertex_kind)
+        has_dot = (kind >= 0) & (kind < len(VERTEX_CLASSES))
+        checked += int(has_dot.sum())
+        agree += int((drawn[has_dot] == views[has_dot]).sum())
+        hidden += int((views == 0).sum())
+        assert (drawn[views == 0] == 0).all()
+    assert checked > 20
+    assert agree / checked > 0.9, (agree, checked)  # the rest: a neighbour's dot drawn over the vertex's pixel
+    assert hidden < checked
+
+
 def test_depth_scale_error_within_range():
     cfg = SynthConfig()
     for seed in range(3):

@@ -364,6 +364,20 @@ def _stroke_runs(cam: Camera, a: np.ndarray, b: np.ndarray, zmax: np.ndarray, to
     return runs
 
 
+def _house_zmax(buf: Buffers) -> np.ndarray:
+    """The house z-buffer dilated by one pixel: what a feature on the house's edges must lie in front of."""
+    return cv2.dilate(np.minimum(buf.house_z, FAR).astype(np.float32), np.ones((3, 3), np.uint8))
+
+
+def vertex_visibility(cam: Camera, buf: Buffers, vertices: np.ndarray, cfg: SynthConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per local-frame vertex (N,): whether the view shows it (in the image, not hidden by the house itself:
+    where ``gestalt_image`` may draw its dot), and whether a tree, shrub or car hides it there."""
+    uv, vis, occl = _visible(cam, np.asarray(vertices, dtype=np.float64).reshape(-1, 3), _house_zmax(buf),
+                             cfg.vis_tol_m, buf.z)
+    shown = vis & cam.in_image(uv)
+    return shown, occl & shown
+
+
 def gestalt_image(rng: np.random.Generator, cam: Camera, buf: Buffers, mesh: Mesh, house, cfg: SynthConfig
                   ) -> np.ndarray:
     """The Gestalt segmentation (H,W,3 uint8) of one view."""
@@ -377,7 +391,7 @@ def gestalt_image(rng: np.random.Generator, cam: Camera, buf: Buffers, mesh: Mes
         bg = lab == G_INDEX["unclassified"]
         grown = cv2.dilate(bg.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         lab[grown] = G_INDEX["unclassified"]
-    zmax = cv2.dilate(np.minimum(buf.house_z, FAR).astype(np.float32), np.ones((3, 3), np.uint8))
+    zmax = _house_zmax(buf)
     tol = cfg.vis_tol_m
     thick = max(1, int(round(rng.uniform(*cfg.stroke_px) * px)))
     radius = max(2, int(round(rng.uniform(*cfg.dot_radius_px) * px)))

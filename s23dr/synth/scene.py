@@ -26,7 +26,7 @@ from .colmap_model import SparseModel, model_zip
 from .config import SynthConfig
 from .pointcloud import Cloud, make_cloud
 from .render import (EARTH, GRASS, Buffers, Environment, Mesh, ade_image, depth_image, gestalt_image,
-                     render_buffers)
+                     render_buffers, vertex_visibility)
 
 log = logging.getLogger(__name__)
 
@@ -261,6 +261,9 @@ def make_scene(seed: int, variant: str = "2025", image_size: tuple[int, int] | N
     stats = {"views": n, "points": len(cloud.xyz), "kind": getattr(house, "kind", ""),
              "trees": len(env.trees), "cars": len(env.cars), "dropped_planes": cloud.dropped_planes,
              "cam_dist": [float(np.linalg.norm((cam.center - (lo + hi) / 2)[:2])) for cam in true]}
+    seen = [vertex_visibility(cam, buf, house.wf_vertices, cfg) for cam, buf in zip(true, bufs)]
+    stats["gt_vertex_views"] = np.sum([s_ for s_, _ in seen], axis=0).astype(np.int64).reshape(-1)
+    stats["gt_vertex_views_clear"] = np.sum([s_ & ~o for s_, o in seen], axis=0).astype(np.int64).reshape(-1)
     return SynthScene(row, A, o, true_w, est_w, aligned, np.array(scales), cloud.source, cloud.dropped_planes, stats)
 
 
