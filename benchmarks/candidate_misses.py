@@ -27,23 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from s23dr.data import add_members_arg, iter_rows  # noqa: E402
 from s23dr.pointnet.candidates import RECOMMENDED, Lifted, scene_clusters  # noqa: E402
 from s23dr.pointnet.stage1 import ROUTES, run_stage1  # noqa: E402
-from s23dr.pointnet.multiview import MultiViewConfig, scene_dots  # noqa: E402
+from s23dr.pointnet.multiview import dot_view_counts  # noqa: E402
 from s23dr.sample import Scene  # noqa: E402
-
-
-def dot_views(scene: Scene, xyz: np.ndarray, gate_px: float) -> np.ndarray:
-    """Per point (N,), the views with a vertex dot within ``gate_px`` (1024-px scale) of its projection."""
-    dots = scene_dots(scene, MultiViewConfig(), depth=False)
-    n = np.zeros(len(xyz), np.int64)
-    for vi, view in enumerate(scene.views):
-        sel = dots.view == vi
-        if not sel.any():
-            continue
-        uv, z = view.colmap.project(xyz)
-        ok = view.colmap.in_image(uv, z) & np.isfinite(uv).all(axis=1)
-        if ok.any():
-            n[ok] += cKDTree(dots.uv[sel]).query(uv[ok])[0] <= gate_px * view.colmap.width / 1024.0
-    return n
 
 
 def lifted_errors(lifted: Lifted, xyz: np.ndarray) -> np.ndarray:
@@ -82,7 +67,7 @@ def main() -> None:
         _, cands = run_stage1(scene, ROUTES[args.route])
         miss = (cKDTree(cands.centers).query(gv)[0] > args.radius) if len(cands) else np.ones(len(gv), bool)
         near = (cKDTree(scene.points.xyz).query(gv)[0] <= 0.5) if len(scene.points) else np.zeros(len(gv), bool)
-        n_dots = dot_views(scene, gv, args.gate_px)
+        n_dots = dot_view_counts(scene, gv, args.gate_px)
         lifted: list[Lifted] = []
         scene_clusters(scene, RECOMMENDED, lifted)
         errs = lifted_errors(Lifted.concat(lifted), gv)

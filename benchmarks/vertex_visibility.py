@@ -13,6 +13,10 @@ either. Each ``--routes`` Stage 1 runs on the scene's row (as ``Scene.from_row``
 script prints, per visibility class (shown by 0, 1, 2, 3+ views), the share of GT vertices and each
 route's recall within ``--radius``, and the recall a route would have if it found every vertex shown by
 at least one view (``ceiling, 1+ views``) or two (``2+``), with the others as found as they are now.
+For the vertices exactly one view shows, it also prints how many have a Gestalt vertex dot within
+``--gate-px`` of their projection in some view (``multiview.dot_view_counts``), each route's recall among
+those with and without one, and how far the nearest blob centre lifted by a view's scale-fitted depth map
+(the depth fallback's, ``candidates.scene_clusters``) lies from those with a dot.
 
 A vertex shown by no view carries no image evidence at all (no dot, no stroke, no depth); only the
 COLMAP cloud (none: the cloud's points are seen by views too) or priors over roof shapes reach it.
@@ -33,6 +37,8 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from s23dr.pointnet.candidates import RECOMMENDED, Lifted, scene_clusters  # noqa: E402
+from s23dr.pointnet.multiview import dot_view_counts  # noqa: E402
 from s23dr.pointnet.stage1 import ROUTES, run_stage1  # noqa: E402
 from s23dr.sample import Scene  # noqa: E402
 from s23dr.synth import scene_seed  # noqa: E402
@@ -47,11 +53,15 @@ def view_class(n: np.ndarray) -> np.ndarray:
 
 
 def measure(seed: int, variant: str, scenes: int, routes: list[str], radius: float,
-            image_size: tuple[int, int] | None) -> dict:
-    """Per visibility class: GT vertex counts (shown / shown and clear) and each route's found counts."""
+            image_size: tuple[int, int] | None, gate_px: float = 16.0) -> dict:
+    """Per visibility class: GT vertex counts (shown / shown and clear) and each route's found counts; for the
+    vertices one view shows, those with a dot (``single["dot"]``), found with / without one, and the lifted-blob
+    distances of those with one."""
     shown_n, clear_n = np.zeros(4, np.int64), np.zeros(4, np.int64)
     found = {r: np.zeros(4, np.int64) for r in routes}
     found_clear = {r: np.zeros(4, np.int64) for r in routes}
+    single = {"n": 0, "dot": 0, "found_dot": {r: 0 for r in routes}, "found_no_dot": {r: 0 for r in routes},
+              "lift_m": []}
     for k in tqdm(range(scenes), desc=f"{variant} seed {seed}", unit="scene"):
         synth = make_scene(scene_seed(seed, k), variant, image_size)
         scene = Scene.from_row(synth.row)
@@ -60,15 +70,26 @@ def measure(seed: int, variant: str, scenes: int, routes: list[str], radius: flo
         cc = view_class(synth.stats["gt_vertex_views_clear"])
         shown_n += np.bincount(cs, minlength=4)
         clear_n += np.bincount(cc, minlength=4)
+        one = cs == 1
+        dot = one & (dot_view_counts(scene, gv, gate_px) > 0)
+        single["n"] += int(one.sum())
+        single["dot"] += int(dot.sum())
+        lifted: list[Lifted] = []
+        scene_clusters(scene, RECOMMENDED, lifted)
+        blobs = Lifted.concat(lifted).xyz
+        if dot.any():
+            single["lift_m"] += (cKDTree(blobs).query(gv[dot])[0] if len(blobs) else np.full(int(dot.sum()), np.inf)).tolist()
         for r in routes:
             _, cands = run_stage1(scene, ROUTES[r])
             hit = (cKDTree(cands.centers).query(gv)[0] <= radius) if len(cands) else np.zeros(len(gv), bool)
             found[r] += np.bincount(cs[hit], minlength=4)
             found_clear[r] += np.bincount(cc[hit], minlength=4)
+            single["found_dot"][r] += int((hit & dot).sum())
+            single["found_no_dot"][r] += int((hit & one & ~dot).sum())
     return {"seed": seed, "variant": variant, "scenes": scenes, "radius": radius,
             "shown": shown_n.tolist(), "clear": clear_n.tolist(),
             "found": {r: v.tolist() for r, v in found.items()},
-            "found_clear": {r: v.tolist() for r, v in found_clear.items()}}
+            "found_clear": {r: v.tolist() for r, v in found_clear.items()}, "gate_px": gate_px, "single": single}
 
 
 def report(res: dict) -> str:
@@ -87,6 +108,19 @@ def report(res: dict) -> str:
         c1 = (f.sum() + (shown[1:] - f[1:]).sum()) / total
         c2 = (f.sum() + (shown[2:] - f[2:]).sum()) / total
         lines.append(f"  ceiling if every vertex shown by 1+ views were found: {c1:.3f}; by 2+ views: {c2:.3f}")
+    one = res.get("single")
+    if one and one["n"]:
+        n, d = one["n"], one["dot"]
+        lift = np.asarray(one["lift_m"], dtype=np.float64)
+        lines.append(f"shown by one view: {n}; with a vertex dot within {res['gate_px']:g} px in a view: {d} ({d / n:.0%})")
+        for r in one["found_dot"]:
+            fd, fn = one["found_dot"][r], one["found_no_dot"][r]
+            lines.append(f"  recall {r}: with a dot {fd / d if d else float('nan'):.3f}, "
+                         f"without {fn / (n - d) if n > d else float('nan'):.3f}")
+        if len(lift):
+            q = np.percentile(lift, [25, 50, 75])
+            lines.append(f"  nearest lifted blob to those with a dot: p25/median/p75 {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} m, "
+                         f"within 1 m {np.mean(lift <= 1.0):.0%}")
     return "\n".join(lines)
 
 
@@ -129,6 +163,7 @@ def main() -> None:
     ap.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"), help="as the synth run's (default its)")
     ap.add_argument("--routes", default="colmap,fused-3d", help=f"comma-separated, of {', '.join(ROUTES)}")
     ap.add_argument("--radius", type=float, default=1.0, help="m: a candidate this close finds the vertex")
+    ap.add_argument("--gate-px", type=float, default=16.0, help="px at 1024 width: a dot this close shows the vertex")
     ap.add_argument("--json", type=Path, help="the numbers as JSON")
     ap.add_argument("--figure", type=Path, help="bar chart PNG of the numbers")
     ap.add_argument("--from-json", type=Path, help="read the numbers from an earlier --json instead of measuring")
@@ -149,7 +184,8 @@ def main() -> None:
         ap.error(f"unknown routes {unknown}; choose from {sorted(ROUTES)}")
     results = []
     for seed, variant, n in zip(args.seed, args.variant, args.scenes):
-        res = measure(seed, variant, n, routes, args.radius, tuple(args.image_size) if args.image_size else None)
+        res = measure(seed, variant, n, routes, args.radius, tuple(args.image_size) if args.image_size else None,
+                      args.gate_px)
         results.append(res)
         print(report(res), flush=True)
     if args.json:

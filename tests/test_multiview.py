@@ -5,7 +5,7 @@ import numpy as np
 
 from s23dr.colors import GESTALT
 from s23dr.geometry import Camera, look_at
-from s23dr.pointnet.multiview import MultiViewConfig, dot_candidates, scene_dots, triangulate
+from s23dr.pointnet.multiview import MultiViewConfig, dot_candidates, dot_view_counts, scene_dots, triangulate
 from s23dr.sample import Points, Scene, View
 
 TRUE = np.array([[1.0, 2.0, 5.0], [-2.0, 1.5, 4.0]])  # two roof vertices, world metres, up = +z
@@ -172,3 +172,13 @@ def test_triangulated_vertices_win_the_merge_and_untriangulated_ones_need_more_c
     assert new.kept(prob, 0.5).all()  # no views known (a scored scene made elsewhere): the vertex threshold alone
     cfg = get_method("pointnet-fused-tuned").cfg
     assert {k: getattr(cfg, k) for k in FUSED_MERGE} == FUSED_MERGE
+
+
+def test_dot_view_counts_counts_the_views_with_a_dot_near_the_projection():
+    scene = _scene([TRUE[:1], TRUE[:1], TRUE, []])  # vertex 0 a dot in views 0-2, vertex 1 in view 2 only
+    far = TRUE[0] + np.array([0.0, 0.0, 3.0])  # 3 m above vertex 0: ~70 px off in every view
+    assert dot_view_counts(scene, np.vstack([TRUE, far]), gate_px=16.0).tolist() == [3, 1, 0]
+    # the gate is at 1024 px width: 16 px there are 8 px in these 512-px views
+    up = TRUE[0] + np.array([0.0, 0.0, 0.25])  # ~6 px above the dot's centre
+    assert dot_view_counts(scene, up[None], gate_px=16.0).tolist() == [3]
+    assert dot_view_counts(scene, up[None], gate_px=8.0).tolist() == [0]

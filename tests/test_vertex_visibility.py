@@ -34,6 +34,10 @@ def test_counts_add_up_to_the_scenes_gt_and_the_routes_recall(tmp_path):
     assert shown.sum() == np.sum(res["clear"]) == n_gt
     assert found.sum() == np.sum(res["found_clear"]["colmap"]) == hits
     assert (found <= shown).all()
+    one = res["single"]
+    assert one["dot"] <= one["n"] == shown[1]
+    assert one["found_dot"]["colmap"] + one["found_no_dot"]["colmap"] == found[1]
+    assert len(one["lift_m"]) == one["dot"]
     text = vv.report(res)
     assert f"{hits / n_gt:.3f}" in text.splitlines()[4]
     path = tmp_path / "v.json"

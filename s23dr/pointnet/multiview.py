@@ -117,6 +117,23 @@ def scene_dots(scene: Scene, cfg: MultiViewConfig = MultiViewConfig(), depth: bo
     return Dots(uv, view, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]))
 
 
+def dot_view_counts(scene: Scene, xyz: np.ndarray, gate_px: float, cfg: MultiViewConfig = MultiViewConfig()
+                    ) -> np.ndarray:
+    """Per point (N,), the views with a vertex dot within ``gate_px`` (at 1024 px width) of its projection."""
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    dots = scene_dots(scene, cfg, depth=False)
+    n = np.zeros(len(xyz), np.int64)
+    for vi, view in enumerate(scene.views):
+        sel = dots.view == vi
+        if not sel.any():
+            continue
+        uv, z = view.colmap.project(xyz)
+        ok = view.colmap.in_image(uv, z) & np.isfinite(uv).all(axis=1)
+        if ok.any():
+            n[ok] += cKDTree(dots.uv[sel]).query(uv[ok])[0] <= gate_px * view.colmap.width / 1024.0
+    return n
+
+
 def _matches(scene: Scene, xyz: np.ndarray, dots: Dots, cfg: MultiViewConfig
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest dot per (vertex, view) within ``match_m`` at the vertex's depth: vertex index (M,),
