@@ -18,8 +18,8 @@ For the vertices exactly one view shows, it also prints how many have a Gestalt 
 those with and without one, and how far the nearest blob centre lifted by a view's scale-fitted depth map
 (the depth fallback's, ``candidates.scene_clusters``) lies from those with a dot.
 
-A vertex shown by no view carries no image evidence at all (no dot, no stroke, no depth); only the
-COLMAP cloud (none: the cloud's points are seen by views too) or priors over roof shapes reach it.
+A vertex shown by no view has no dot and no depth of its own: only the strokes of its edges where they
+show, another vertex's candidate within the radius, or priors over roof shapes reach it.
 The figure draws, per source, the share of GT vertices in each class and each route's recall there.
 The numbers are of our generator, not of real data.
 """

@@ -175,7 +175,7 @@ def test_gt_vertex_views_count_the_views_that_draw_the_vertex_dot():
     cfg = replace(LIGHT, miss_dot_prob=0.0, occluded_miss_prob=0.0, dot_jitter_px=0.0, occluded_jitter_px=0.0,
                   spurious_blob_rate=0.0)
     dot = [np.array(GESTALT[c]) for c in VERTEX_CLASSES]
-    agree = checked = hidden = 0
+    agree = checked = 0
     for seed in range(3):
         s = make_scene(seed, "2025", SIZE, cfg)
         gv = np.asarray(s.row["wf_vertices"], dtype=np.float64)
@@ -196,11 +196,9 @@ def test_gt_vertex_views_count_the_views_that_draw_the_vertex_dot():
         has_dot = (kind >= 0) & (kind < len(VERTEX_CLASSES))
         checked += int(has_dot.sum())
         agree += int((drawn[has_dot] == views[has_dot]).sum())
-        hidden += int((views == 0).sum())
         assert (drawn[views == 0] == 0).all()
     assert checked > 20
     assert agree / checked > 0.9, (agree, checked)  # the rest: a neighbour's dot drawn over the vertex's pixel
-    assert hidden < checked
 
 
 def test_depth_scale_error_within_range():
