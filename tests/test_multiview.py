@@ -167,6 +167,8 @@ def test_triangulated_vertices_win_the_merge_and_untriangulated_ones_need_more_c
     merged = new.merged(xyz, prob, None, keep, views)
     w = 0.6 * 5.0**2  # the four-view vertex outweighs the more probable untriangulated one
     np.testing.assert_allclose(merged, [[0.7 * w / (w + 0.9), 0, 0]])
+    same, group = new.merge_groups(xyz, prob, None, keep, views)
+    assert np.array_equal(same, merged) and group.tolist() == [0, 0]  # both kept candidates in the one vertex
     by_prob = PointNetPipeline(replace(new.cfg, merge_view_weight=0.0)).merged(xyz, prob, None, keep, views)
     np.testing.assert_allclose(by_prob, [[0.7 * 0.6 / 1.5, 0, 0]])
     assert new.kept(prob, 0.5).all()  # no views known (a scored scene made elsewhere): the vertex threshold alone

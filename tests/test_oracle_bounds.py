@@ -58,3 +58,48 @@ def test_snap_to_gt_moves_only_the_vertices_within_the_radius_and_keeps_the_edge
     assert np.array_equal(wf.vertices[:3], GT.vertices[:3])  # 0.7 m off: moved onto their GT vertices
     assert np.array_equal(wf.vertices[3:], xyz[3:])  # 2 m and 22 m off: left where they were
     assert wf.edges.tolist() == [[0, 1], [1, 2], [3, 4]]
+
+
+def test_snap_to_gt_with_a_mask_moves_only_the_masked_vertices():
+    xyz = GT.vertices[:3] + np.array([0.3, 0.0, 0.0])
+    wf = oracle_bounds.snap_to_gt(Wireframe(xyz, np.array([[0, 1], [1, 2]])), GT, 1.0, np.array([True, False, True]))
+    assert np.array_equal(wf.vertices[[0, 2]], GT.vertices[[0, 2]])
+    assert np.array_equal(wf.vertices[1], xyz[1])  # within the radius, but not in the mask
+
+
+def test_vertex_views_are_the_most_views_among_each_merged_vertex_candidates():
+    views = np.array([0, 3, 2, 0, 1])
+    group = np.array([0, 0, 1, 2, 1])  # candidates 0 and 1 merged into vertex 0, 2 and 4 into vertex 1
+    assert oracle_bounds.vertex_views(views, group, 3).tolist() == [3, 2, 0]
+
+
+def test_the_placement_rows_split_the_views_without_overlap():
+    for v in range(12):
+        assert sum(lo <= v < hi for _, lo, hi in oracle_bounds.VIEW_CLASSES) == 1
+
+
+def _result(data: str, entry_hss: float) -> dict:
+    """A ``measure``-shaped result: two scenes per row, the entry's rows at ``entry_hss``."""
+    scores = {k: [[entry_hss, 0.8, 0.5], [entry_hss, 0.8, 0.5]] for k in oracle_bounds.ROWS}
+    scores["baseline"] = [[0.3, 0.5, 0.2], [0.1, 0.5, 0.2]]
+    return {"data": data, "method": "m", "radius": 0.5, "snap": 1.0, "scores": scores,
+            "placement_distances": {c[0]: [0.1, 0.3, 1.5] for c in oracle_bounds.VIEW_CLASSES},
+            "distances": [0.1, 0.3, 0.6, 1.5]}
+
+
+def test_report_reads_the_rows_and_the_placement_distances(tmp_path):
+    text = oracle_bounds.report(_result("val", 0.6))
+    assert "val: 2 scenes" in text
+    assert "entry (no fallback)            HSS 0.6000" in text and "x baseline 3.00" in text  # 0.6 / mean(0.3, 0.1)
+    assert "(3 vertices; those within 1 m: median 0.200 m)" in text  # 1.5 m is past the snap radius
+    assert "0-0.25 0.250, 0.25-0.5 0.250, 0.5-0.75 0.250" in text
+
+
+def test_figure_of_two_sources_from_their_json(tmp_path):
+    import json
+
+    path = tmp_path / "b.json"
+    path.write_text(json.dumps([_result("a", 0.6), _result("b", 0.5)]))
+    out = tmp_path / "b.png"
+    oracle_bounds.figure(json.loads(path.read_text()), out)
+    assert out.stat().st_size > 10_000

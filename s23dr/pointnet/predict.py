@@ -278,6 +278,11 @@ class PointNetPipeline:
                views: np.ndarray | None = None) -> np.ndarray:
         """The kept refined candidates merged within ``merge_distance`` (weights: probability times
         ``(1 + views) ** merge_view_weight``, or member count without the vertex classifier)."""
+        return self.merge_groups(xyz, prob, cands, keep, views)[0]
+
+    def merge_groups(self, xyz: np.ndarray, prob: np.ndarray, cands: Candidates, keep: np.ndarray,
+                     views: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``merged``'s vertices (V, 3) and the merged vertex of each kept candidate (``keep.sum()``,)."""
         cfg = self.cfg
         if not cfg.use_vertex_classifier:
             weight = cands.sizes()[keep].astype(np.float64)
@@ -285,7 +290,7 @@ class PointNetPipeline:
             weight = prob[keep]
             if cfg.merge_view_weight and views is not None:
                 weight = weight * (1.0 + views[keep]) ** cfg.merge_view_weight
-        return merge_vertices(xyz[keep], weight, cfg.merge_distance)[0]
+        return merge_vertices(xyz[keep], weight, cfg.merge_distance)
 
     def vertices(self, ctx: SceneContext, cands: Candidates, rng: np.random.Generator,
                  vertex_threshold: float | None = None) -> np.ndarray:
