@@ -218,6 +218,28 @@ def test_w_offset_reaches_the_vertex_net_and_its_record(smoke_run, source, tmp_p
     assert load_header(out / "vertex" / "vertex")["meta"]["preset"]["train"]["w_offset"] == 5.0
 
 
+def test_entry_merge_reaches_the_edge_patches_pipeline(smoke_run, source):
+    """``--entry-merge`` is the edge patches' setting: off, the markers of earlier runs still match; on, an old run
+    asks for ``--from edge_patches``, and the patches' pipeline merges as the fused entry does."""
+    from s23dr.pointnet.dataset_gen import _pipeline
+    from s23dr.pointnet.predict import FUSED_MERGE
+
+    marker = json.loads((smoke_run[0] / "steps" / "edge_patches.json").read_text())
+    assert "entry_merge" not in marker["inputs"]["edge_patches"]
+    with pytest.raises(SystemExit, match="--from edge_patches"):
+        retrain.main(smoke_args(source, smoke_run[0]) + ["--entry-merge"])
+    sources = retrain.Sources(str(source), "train", None, "validation")
+    paper = retrain.settings_from(retrain.RECIPES["colmap"], sources, "cpu", epochs=1)
+    entry = retrain.settings_from(retrain.RECIPES["colmap"], sources, "cpu", epochs=1, entry_merge=True)
+    assert entry.recipe.edge_patches.entry_merge and entry.recipe.vertex_train == paper.recipe.vertex_train
+    cfg = retrain._gen_config(retrain.Run(entry, smoke_run[0], progress=False), "edge")
+    assert {k: getattr(cfg, k) for k in FUSED_MERGE} == FUSED_MERGE
+    pipe = _pipeline(cfg).cfg
+    assert {k: getattr(pipe, k) for k in FUSED_MERGE} == FUSED_MERGE
+    old = retrain._gen_config(retrain.Run(paper, smoke_run[0], progress=False), "edge")
+    assert (old.merge_distance, old.merge_view_weight, old.untriangulated_threshold) == (0.5, 0.0, None)
+
+
 def test_the_shipped_weights_are_the_default_recipes_output():
     """``weights/recipe.json`` holds every setting its run used: they are ``RECIPES[DEFAULT_RECIPE]``'s, so the
     README's retrain command (no flags but the sources) makes the shipped entry again, and a changed recipe
@@ -225,6 +247,8 @@ def test_the_shipped_weights_are_the_default_recipes_output():
     rec = json.loads((ROOT / "weights" / "recipe.json").read_text())
     assert rec["recipe"] == retrain.DEFAULT_RECIPE
     want = json.loads(json.dumps(dataclasses.asdict(retrain.RECIPES[retrain.DEFAULT_RECIPE])))
+    if not want["edge_patches"]["entry_merge"]:  # off: as before the setting, which the shipped record predates
+        del want["edge_patches"]["entry_merge"]
     assert rec["settings"]["recipe"] == want
     assert rec["settings"]["recipe"]["vertex_train"]["w_offset"] == 5.0  # the 5x offset loss (RESULTS section 9)
 

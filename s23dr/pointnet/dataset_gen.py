@@ -94,6 +94,10 @@ class GenConfig:
     noise: float = 0.15  # m, per axis, on snapped vertices
     keep_false: float = 0.3  # probability a negative candidate survives as a (false) vertex
     merge_distance: float = PipelineConfig.merge_distance
+    #: "pipeline": the merge's view weight and the untriangulated vertices' threshold (``PipelineConfig``; the
+    #: paper's merge by default, the fused entry's with ``predict.FUSED_MERGE``)
+    merge_view_weight: float = PipelineConfig.merge_view_weight
+    untriangulated_threshold: float | None = PipelineConfig.untriangulated_threshold
     label_radius: float = 1.0  # m: pair end <-> GT vertex matching radius (not in the paper)
     edge_sampling: str = "all"  # "all" | "balanced"
     neg_per_pos: float = 1.0  # "balanced": negatives per positive
@@ -118,12 +122,13 @@ def _pipeline(cfg: GenConfig) -> PointNetPipeline:
     header = stem(cfg.vertex_weights).with_suffix(".json")
     version = header.stat().st_mtime_ns if header.exists() else None  # a VertexNet retrained in place is reloaded
     key = (cfg.vertex_weights, version, cfg.vertex_threshold, cfg.tta_rotations, cfg.merge_distance, cfg.vertex_patch,
-           cfg.multiview)
+           cfg.multiview, cfg.merge_view_weight, cfg.untriangulated_threshold)
     if key not in _PIPELINES:
         _PIPELINES[key] = PointNetPipeline(PipelineConfig(
             vertex_weights=cfg.vertex_weights, vertex_threshold=cfg.vertex_threshold, use_edge_classifier=False,
             tta_rotations=cfg.tta_rotations, merge_distance=cfg.merge_distance, vertex_patch=cfg.vertex_patch,
-            multiview=cfg.multiview, device="cpu"))
+            multiview=cfg.multiview, merge_view_weight=cfg.merge_view_weight,
+            untriangulated_threshold=cfg.untriangulated_threshold, device="cpu"))
     return _PIPELINES[key]
 
 
@@ -447,6 +452,12 @@ def main(argv: list[str] | None = None) -> None:
                     help="--edge-vertices pipeline: VertexNet test-time rotations (4 for pointnet-tuned's vertices)")
     ap.add_argument("--multiview", action="store_true",
                     help="--edge-vertices pipeline: triangulate the vertices from the Gestalt dots (multiview.py)")
+    ap.add_argument("--merge-distance", type=float, default=GenConfig.merge_distance,
+                    help="m: --edge-vertices: kept vertices closer than this are merged")
+    ap.add_argument("--merge-view-weight", type=float, default=GenConfig.merge_view_weight,
+                    help="--edge-vertices pipeline: merge weight = p * (1 + triangulation views) ** this")
+    ap.add_argument("--untriangulated-threshold", type=float, default=GenConfig.untriangulated_threshold,
+                    help="--edge-vertices pipeline: keep an untriangulated vertex only at this probability or more")
     ap.add_argument("--edge-features", choices=sorted(EDGE_FEATURES), default=EdgePatchConfig.features)
     ap.add_argument("--noise", type=float, default=GenConfig.noise)
     ap.add_argument("--keep-false", type=float, default=GenConfig.keep_false)
@@ -461,7 +472,8 @@ def main(argv: list[str] | None = None) -> None:
     cfg = GenConfig(n_points=a.n_points, edge_vertices=a.edge_vertices, noise=a.noise, keep_false=a.keep_false,
                     edge_sampling=a.edge_sampling, add_missed=a.add_missed, seed=a.seed, label_radius=a.label_radius,
                     vertex_weights=a.vertex_weights, vertex_threshold=a.vertex_threshold, tta_rotations=a.tta_rotations,
-                    multiview=MultiViewConfig() if a.multiview else None,
+                    multiview=MultiViewConfig() if a.multiview else None, merge_distance=a.merge_distance,
+                    merge_view_weight=a.merge_view_weight, untriangulated_threshold=a.untriangulated_threshold,
                     edge_patch=EdgePatchConfig(features=a.edge_features))
     kinds = KINDS if a.kind == "both" else (a.kind,)
     generate(a.data, a.out, kinds, cfg, a.workers, a.synth_shard_size, split=a.split, limit=a.limit,

@@ -24,7 +24,8 @@ point-source flag a feature of both nets, the VertexNet's offset loss weighed 5x
 2. ``vertex_train``:   ``train vertex``, 20 epochs, the last 10 % of the patches for validation;
 3. ``edge_patches``:   ``dataset_gen edge`` over *that* VertexNet's kept vertices, as the entry
    pairs them up: ``--edge-vertices pipeline --vertex-threshold 0.5 --tta-rotations 4
-   --multiview --edge-features xyz_rgb_gestalt`` (labels within 1 m);
+   --multiview --edge-features xyz_rgb_gestalt`` (labels within 1 m), the kept vertices merged by the paper's
+   merge, or with ``--entry-merge`` (``EdgePatchStep.entry_merge``) by the fused entry's (``predict.FUSED_MERGE``);
 4. ``edge_train``:     ``train edge --edge-features xyz_rgb_gestalt``, 20 epochs, 10 % validation;
 5. ``package``:        ``OUT/weights/``: ``vertex_net.*``, ``edge_net.*``, ``entry.json`` (the
    method ``pointnet-tuned``) and the sparse-scene fallback's ``baseline_tuned.json`` (copied
@@ -97,6 +98,10 @@ class EdgePatchStep:
     edge_features: str = "xyz_rgb_gestalt"
     label_radius: float = 1.0
     seed: int = 0
+    #: merge the kept vertices as the fused entry does (``predict.FUSED_MERGE``: 0.8 m, by triangulation views, weak
+    #: untriangulated vertices dropped) rather than by the paper's merge, so the EdgeNet learns on the vertex sets
+    #: the entry pairs up
+    entry_merge: bool = False
 
 
 @dataclass(frozen=True)
@@ -290,6 +295,10 @@ def _gen_config(run: Run, kind: str, vertex_threshold: float | None = None):
     if kind == "vertex":
         return GenConfig(n_points=_patch_points(run, kind), seed=step.seed, **common)
     threshold = step.vertex_threshold if vertex_threshold is None else vertex_threshold
+    if step.entry_merge:
+        from .predict import FUSED_MERGE
+
+        common.update(FUSED_MERGE)
     return GenConfig(n_points=_patch_points(run, kind), edge_vertices=step.edge_vertices, **common,
                      vertex_weights=str(run.out / "vertex" / "vertex"), vertex_threshold=threshold,
                      tta_rotations=step.tta_rotations, multiview=MultiViewConfig() if step.multiview else None,
@@ -509,6 +518,15 @@ def _training(step: TrainStep) -> dict[str, Any]:
     return out
 
 
+def _edge_patching(step: EdgePatchStep) -> dict[str, Any]:
+    """The edge-patch step's settings, without ``entry_merge`` where it is off (so that earlier runs' markers still
+    match)."""
+    out = dataclasses.asdict(step)
+    if not out["entry_merge"]:
+        del out["entry_merge"]
+    return out
+
+
 STEPS: tuple[Step, ...] = (
     Step("vote", step_vote, False, ("vote",),
          lambda s: {**_src(s), "tune_data": s.sources.tune[0], "tune_split": s.sources.tune[1],
@@ -518,7 +536,7 @@ STEPS: tuple[Step, ...] = (
     Step("vertex_train", step_vertex_train, True, ("vertex",),
          lambda s: {"vertex_train": _training(s.recipe.vertex_train)}),
     Step("edge_patches", step_edge_patches, True, ("patches/edge",),
-         lambda s: {"edge_patches": dataclasses.asdict(s.recipe.edge_patches)}),
+         lambda s: {"edge_patches": _edge_patching(s.recipe.edge_patches)}),
     Step("edge_train", step_edge_train, True, ("edge",),
          lambda s: {"edge_train": _training(s.recipe.edge_train)}),
     Step("package", step_package, False, ("weights",), lambda s: {"entry_method": s.recipe.entry_method}),
@@ -653,11 +671,15 @@ def write_recipe(run: Run) -> Path:
 
 
 def settings_from(recipe: Recipe, sources: Sources, config: str | None = None, epochs: int | None = None,
-                  batch_size: int | None = None, w_offset: float | None = None) -> Settings:
+                  batch_size: int | None = None, w_offset: float | None = None,
+                  entry_merge: bool | None = None) -> Settings:
     """The recipe with the command line's overrides (``config``; ``epochs`` of every training, ``batch_size`` of
-    both nets', ``w_offset`` of the VertexNet's)."""
+    both nets', ``w_offset`` of the VertexNet's, ``entry_merge`` of the edge patches)."""
     if config is not None:
         recipe = dataclasses.replace(recipe, config=config)
+    if entry_merge is not None:
+        recipe = dataclasses.replace(recipe, edge_patches=dataclasses.replace(recipe.edge_patches,
+                                                                              entry_merge=entry_merge))
     if w_offset is not None:
         recipe = dataclasses.replace(recipe, vertex_train=dataclasses.replace(recipe.vertex_train, w_offset=w_offset))
     changes = {k: v for k, v in {"epochs": epochs, "batch_size": batch_size}.items() if v is not None}
@@ -715,6 +737,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--limit", type=int, help="samples per split (smoke runs)")
     ap.add_argument("--batch-size", type=int, help="batch of both trainings (smoke runs on a few scenes)")
     ap.add_argument("--w-offset", type=float, help="the VertexNet's offset loss weight (default: the recipe's)")
+    ap.add_argument("--entry-merge", action=argparse.BooleanOptionalAction, default=None,
+                    help="edge patches over the fused entry's merge (predict.FUSED_MERGE) rather than the paper's "
+                         "(default: the recipe's)")
     ap.add_argument("--from", dest="start", choices=STEP_NAMES, help="redo this step and the later ones")
     ap.add_argument("--workers", type=int, help="processes for patches and the sweep (default: all cores)")
     ap.add_argument("--threads", type=int, help="torch CPU threads")
@@ -730,7 +755,8 @@ def main(argv: list[str] | None = None) -> int:
     config = a.config or ("paper" if cuda else None)
     sources = Sources(a.data, a.split, a.tune_data, a.tune_split, a.limit)
     try:
-        settings = settings_from(RECIPES[a.recipe], sources, config, a.epochs, a.batch_size, a.w_offset)
+        settings = settings_from(RECIPES[a.recipe], sources, config, a.epochs, a.batch_size, a.w_offset,
+                                 a.entry_merge)
     except ValueError as exc:
         ap.error(str(exc))
     workers = a.workers or len(os.sched_getaffinity(0))
