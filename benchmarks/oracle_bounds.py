@@ -186,9 +186,8 @@ def report(res: dict) -> str:
 
 def figure(results: list[dict], path: Path) -> None:
     """Horizontal bars: each row's mean HSS, one bar per source, the entry's as a dashed line."""
-    import matplotlib
+    from s23dr.viz import save_figure  # first: it puts matplotlib on the Agg backend
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8.5, 0.45 * len(ROWS) * max(1, len(results)) ** 0.5 + 1.2))
@@ -206,9 +205,7 @@ def figure(results: list[dict], path: Path) -> None:
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main() -> None:

@@ -126,9 +126,8 @@ def report(res: dict) -> str:
 
 def figure(results: list[dict], path: Path) -> None:
     """Per source: bars of the GT vertices' share per visibility class, and each route's recall in it."""
-    import matplotlib
+    from s23dr.viz import save_figure  # first: it puts matplotlib on the Agg backend
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(results), figsize=(5.8 * len(results), 4.2), squeeze=False)
@@ -149,9 +148,7 @@ def figure(results: list[dict], path: Path) -> None:
         ax.legend(fontsize=8, loc="upper left")
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main() -> None:

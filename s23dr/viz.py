@@ -74,7 +74,7 @@ def draw_sheet(scene: Scene, path: str | Path, cell_width: float = 2.6) -> Path:
     height = fig.get_figheight()
     fig.suptitle(f"{scene.order_id} ({scene.variant})", fontsize=9, y=1 - 0.08 / height, va="top")
     fig.subplots_adjust(left=0.06, right=0.99, bottom=0.01, top=1 - 0.55 / height, wspace=0.04, hspace=0.04)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 # --------------------------------------------------------------------------- 3D
@@ -196,7 +196,7 @@ def draw_scene3d(scene: Scene, pred: Wireframe | None = None, path: str | Path =
     ax.view_init(elev=elev, azim=azim)
     if handles:
         ax.legend(handles=handles, loc="upper left", fontsize=7)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def draw_wireframes(scene: Scene, pred: Wireframe | None, path: str | Path,
@@ -226,10 +226,11 @@ def draw_wireframes(scene: Scene, pred: Wireframe | None, path: str | Path,
                plt.Line2D([], [], color="red", marker="o", label="prediction")]
     fig.legend(handles=handles, loc="upper right", fontsize=8)
     fig.suptitle(scene.order_id, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def _save(fig, path: str | Path) -> Path:
+def save_figure(fig, path: str | Path) -> Path:
+    """Write ``fig`` to ``path`` (its folder made; 110 dpi, tight box) and close it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110, bbox_inches="tight")
