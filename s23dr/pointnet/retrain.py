@@ -100,7 +100,8 @@ class EdgePatchStep:
     seed: int = 0
     #: merge the kept vertices as the fused entry does (``predict.FUSED_MERGE``: 0.8 m, by triangulation views, weak
     #: untriangulated vertices dropped) rather than by the paper's merge, so the EdgeNet learns on the vertex sets
-    #: the entry pairs up
+    #: the entry pairs up. Off in every recipe: measured lower than the paper's merge (docs/RESULTS.md §9, eighth
+    #: session: 0.5913 / 0.6035 against 0.5951 / 0.6056)
     entry_merge: bool = False
 
 
