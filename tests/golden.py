@@ -1,0 +1,90 @@
+"""The golden check: the shipped entry's wireframes on a fixed set of synthetic scenes, to the float.
+
+``tests/data/golden_predictions.json`` holds, per scene and method, the vertices and edges the code
+gave when it was written (``python -m tests.golden --write``), and a digest of each scene's inputs.
+``tests/test_golden.py`` predicts the same scenes again and asks for the very same numbers: a change
+meant to keep behaviour (a move, a rename, a speed-up that claims identical outputs) must pass it
+unchanged. A change of the entry on purpose rewrites the file with ``--write`` and says so.
+
+The scenes come from the generator (``s23dr.synth.make_row``, deterministic in its seed); the digest
+tells a changed generator (or a library that computes the scenes) from a changed pipeline.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ABLATION_COLMAP = Path(__file__).resolve().parents[1] / "weights" / "colmap"
+
+GOLDEN = Path(__file__).resolve().parent / "data" / "golden_predictions.json"
+#: (seed, variant) of the scenes, at ``IMAGE_SIZE``
+SCENES: tuple[tuple[int, str], ...] = ((11, "2025"), (12, "2026"), (13, "2025"), (14, "2026"), (15, "2025"),
+                                       (16, "2026"))
+IMAGE_SIZE = (384, 288)
+#: label -> method spec (``methods.method_spec``: NAME or NAME@WEIGHTS_FOLDER)
+METHODS: dict[str, str] = {
+    "entry": "pointnet-fused-tuned",
+    "colmap-ablation": f"pointnet-tuned@{ABLATION_COLMAP}",
+    "baseline-tuned": "baseline-tuned",
+}
+
+
+def row_digest(row: dict[str, Any]) -> str:
+    """SHA-256 over a row's arrays and image bytes, in key order (what the pipeline reads)."""
+    h = hashlib.sha256()
+    for key in sorted(row):
+        value = row[key]
+        values = value if isinstance(value, list) else [value]
+        h.update(key.encode())
+        for v in values:
+            if hasattr(v, "tobytes") and not hasattr(v, "mode"):
+                h.update(np.ascontiguousarray(v).tobytes())
+            elif hasattr(v, "mode"):  # a PIL image
+                h.update(np.asarray(v).tobytes())
+            elif isinstance(v, bytes):
+                h.update(v)
+            else:
+                h.update(repr(v).encode())
+    return h.hexdigest()
+
+
+def predictions() -> dict[str, Any]:
+    """Digest and wireframe of every (scene, method), as ``GOLDEN`` stores them."""
+    from s23dr.methods import method_spec
+    from s23dr.sample import Scene
+    from s23dr.synth import make_row
+
+    methods = {label: method_spec(spec) for label, spec in METHODS.items()}
+    out: dict[str, Any] = {}
+    for seed, variant in SCENES:
+        row = make_row(seed, variant=variant, image_size=IMAGE_SIZE)
+        scene = Scene.from_row(row)
+        entry: dict[str, Any] = {"digest": row_digest(row)}
+        for label, method in methods.items():
+            w = method.predict(scene)
+            entry[label] = {"vertices": np.asarray(w.vertices, np.float64).tolist(),
+                            "edges": np.asarray(w.edges, np.int64).tolist()}
+        out[f"{variant}-{seed}"] = entry
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--write", action="store_true", help=f"(re)write {GOLDEN.name} from this code")
+    a = ap.parse_args(argv)
+    got = predictions()
+    if a.write:
+        GOLDEN.parent.mkdir(parents=True, exist_ok=True)
+        GOLDEN.write_text(json.dumps({"image_size": IMAGE_SIZE, "methods": METHODS, "scenes": got}, indent=0) + "\n")
+        print(f"wrote {GOLDEN}")
+    else:
+        print(json.dumps({k: {m: len(v[m]["vertices"]) for m in METHODS} for k, v in got.items()}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
