@@ -16,6 +16,11 @@ Locally::
 
 Every sample gets one row, in input order; a sample that fails gets the empty solution.
 Logs go to stderr; the score table (when the data has GT) to stdout.
+
+Why one file of about 560 lines: the competition runs this one file, before anything outside the
+standard library may be imported (``bootstrap.ensure`` installs from ``packages/`` first), so the
+plan (``params.json``, flags, the time limit), the choice of method and the writer of the rows stay
+here; the stages themselves are ``s23dr``'s.
 """
 from __future__ import annotations
 
@@ -33,9 +38,6 @@ from typing import Any, Callable
 
 START = time.monotonic()  # the time limit counts from here
 REPO = Path(__file__).resolve().parent
-WEIGHTS = REPO / "weights"
-#: weights/ globs the pointnet method needs, unless s23dr.pointnet.predict says (``weights_ready()``)
-POINTNET_GLOBS: tuple[str, ...] = ("vertex*.safetensors", "edge*.safetensors")
 #: what the PointNet methods import when they run (an image may lack them: s23dr/bootstrap.py)
 POINTNET_PACKAGES: tuple[str, ...] = ("torch", "safetensors")
 COMPETITION_DATA_ENV = "S23DR_COMPETITION_DATA"  # overrides /tmp/data (tests, s23dr.submit check)
@@ -111,35 +113,37 @@ class Plan:
 
 
 def default_method(weights: Path | None = None) -> str:
-    """The method named in ``weights/entry.json`` (the shipped choice, made from the measured
+    """The method named in the entry's ``entry.json`` (the shipped choice, made from the measured
     ablation), else "pointnet" when its weights are there and it is registered, else
-    "baseline-tuned" when ``weights/baseline_tuned.json`` exists, else "baseline".
+    "baseline-tuned" when ``baseline_tuned.json`` exists, else "baseline".
     ``weights``: default the methods' folder (``weights/``, or ``--weights DIR``)."""
+    from s23dr.entry import ENTRY_JSON, THRESHOLDS_JSON, missing_files, read_entry, weights_dir
+
     weights = weights if weights is not None else weights_dir()
-    entry = weights / "entry.json"
-    if entry.is_file():
-        name = json.loads(entry.read_text()).get("method")
-        if name and name.startswith("pointnet") and not pointnet_ready(weights):
-            log.warning("%s names %s, which cannot run here (see above, or its weights are missing)", entry, name)
-        elif name and name.startswith("pointnet") and name.endswith("-tuned") and not (weights / "pointnet_tuned.json").is_file():
-            untuned = name.removesuffix("-tuned")  # pointnet-fused-tuned -> pointnet-fused
-            log.warning("%s names %s but %s/pointnet_tuned.json is missing: running %s", entry, name, weights, untuned)
-            return untuned
-        elif name == "baseline-tuned" and not (weights / "baseline_tuned.json").is_file():
-            log.warning("%s names baseline-tuned but weights/baseline_tuned.json is missing", entry)
-        elif name:
-            return str(name)
+    name, entry = read_entry(weights).method, weights / ENTRY_JSON
+    if name and name.startswith("pointnet") and not pointnet_ready(weights):
+        log.warning("%s names %s, which cannot run here (see above, or its weights are missing)", entry, name)
+    elif name and name.startswith("pointnet") and THRESHOLDS_JSON in missing_files(weights, name):
+        untuned = name.removesuffix("-tuned")  # pointnet-fused-tuned -> pointnet-fused
+        log.warning("%s names %s but %s/%s is missing: running %s", entry, name, weights, THRESHOLDS_JSON, untuned)
+        return untuned
+    elif name and missing_files(weights, name):
+        log.warning("%s names %s but %s lacks %s", entry, name, weights, ", ".join(missing_files(weights, name)))
+    elif name:
+        return name
     if pointnet_ready(weights):
         return "pointnet"
-    if (weights / "baseline_tuned.json").is_file():
+    if not missing_files(weights, "baseline-tuned"):
         return "baseline-tuned"
     return "baseline"
 
 
 def pointnet_ready(weights: Path | None = None) -> bool:
-    """The "pointnet" method is registered and its weights are in ``weights`` (default: the methods' folder)."""
+    """The "pointnet" method is registered and its nets are in ``weights`` (default: the methods' folder)."""
+    from s23dr.entry import missing_files, weights_dir
+
     weights = weights if weights is not None else weights_dir()
-    if not all(any(weights.glob(g)) for g in POINTNET_GLOBS):
+    if missing_files(weights, "pointnet"):
         return False
     from s23dr.bootstrap import importable
 
@@ -152,29 +156,21 @@ def pointnet_ready(weights: Path | None = None) -> bool:
     if "pointnet" not in available():
         log.warning("%s has PointNet weights but no 'pointnet' method is registered", weights)
         return False
-    predict = sys.modules.get("s23dr.pointnet.predict")
-    ready = getattr(predict, "weights_ready", None)
-    return bool(ready(weights)) if callable(ready) else True
+    return True
 
 
 def entry_members(weights: Path) -> None:
     """The member names of the data layout the entry was built for (``s23dr.submit build
     --members``: ``entry.json``'s ``members``), where neither ``--members`` nor ``S23DR_MEMBERS``
     gives them: the competition runs ``python script.py`` with no flags."""
-    entry = weights / "entry.json"
-    if os.environ.get("S23DR_MEMBERS") or not entry.is_file():
+    from s23dr.entry import read_entry
+
+    if os.environ.get("S23DR_MEMBERS"):
         return
-    members = json.loads(entry.read_text()).get("members")
+    members = read_entry(weights).members
     if members:
-        os.environ["S23DR_MEMBERS"] = str(members)
-        log.info("member names from %s: %s", entry, members)
-
-
-def weights_dir() -> Path:
-    """The folder the methods read their weights from (``s23dr.methods.weights_dir``)."""
-    from s23dr.methods import weights_dir as folder
-
-    return folder()
+        os.environ["S23DR_MEMBERS"] = members
+        log.info("member names from %s's entry.json: %s", weights, members)
 
 
 def weights_folder_arg(text: str) -> Path:
@@ -348,7 +344,7 @@ def run(plan: Plan):
     from itertools import chain, islice
 
     from s23dr.data import DataError, load
-    from s23dr.runner import predict_rows
+    from s23dr.run.runner import predict_rows
     from s23dr.submission import SubmissionWriter, convert
 
     if plan.fallback == plan.method:
@@ -419,7 +415,7 @@ def check_gpu(first: dict, plan: Plan) -> None:
     run goes CPU-only (``S23DR_DEVICE=cpu``, inherited by the workers) when they disagree."""
     if not plan.method.startswith("pointnet"):
         return
-    from s23dr.pointnet.device import DEVICE_ENV, cuda_in_use
+    from s23dr.device import DEVICE_ENV, cuda_in_use
 
     if not cuda_in_use():
         return
@@ -545,13 +541,13 @@ def main(argv: list[str] | None = None) -> int:
 
     ensure()  # before anything outside the standard library is imported: installs from packages/
     args = parse_args(argv)
+    from s23dr.entry import weights_dir, weights_folder
+
     entry_members(args.weights or weights_dir())
     if args.device != "auto":
-        os.environ["S23DR_DEVICE"] = args.device  # s23dr.pointnet.device: here and in the workers
+        os.environ["S23DR_DEVICE"] = args.device  # s23dr.device: here and in the workers
     previous = signal.signal(signal.SIGTERM, _terminate)
     from contextlib import nullcontext
-
-    from s23dr.methods import weights_folder
 
     try:
         with weights_folder(args.weights) if args.weights else nullcontext():

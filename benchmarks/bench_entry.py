@@ -5,8 +5,8 @@ scene by scene and interleaved, decoding included: the official ``predict_wirefr
 as ``datasets`` gives it (PIL images: ``members.canonical_row`` of the encoded row, timed with
 it), and ``Scene.from_row(row)`` + ``method.predict(scene)`` of each ``--methods`` entry on the
 encoded row that ``script.py`` reads (PNG bytes, decoded in ``from_row``). With
-``--decoded-rows`` both get rows decoded before the clock starts (the figures before issue 13's
-encoded rows). With ``--other-tree DIR`` the same
+``--decoded-rows`` both get rows decoded before the clock starts (the decoding outside the
+timed work). With ``--other-tree DIR`` the same
 methods are also timed from another checkout (e.g. the code before a change), in a child
 process that times the same rows in turn with the others, so every column sees the same load
 (its rows decoded before timing, as older trees read no encoded rows: use ``--decoded-rows``

@@ -129,7 +129,7 @@ def route(pv: np.ndarray, pe: np.ndarray, gv: np.ndarray, ge: np.ndarray, radius
         return "none"
     if hasattr(metric, "_auto_engine"):
         return metric._auto_engine(ends_a, ends_b, pa, pb, radius)
-    touching = metric._touching_caps(pa) or metric._touching_caps(pb)  # before issue 13 part 3
+    touching = metric._touching_caps(pa) or metric._touching_caps(pb)  # the scorer without _auto_engine
     return "replica" if metric._needs_replica(ends_a, ends_b, radius) or touching else "exact"
 
 
@@ -139,7 +139,7 @@ def log_routes(scenes: list[tuple[np.ndarray, ...]]) -> None:
     counts = {k: routes.count(k) for k in ("exact", "replica", "none") if k in routes}
     log.info("manifold3d %s: auto engine per scene %s (touching caps replayed: %s)",
              importlib.metadata.version("manifold3d"), counts, getattr(metric, "_coplanar_replay", lambda: True)())
-    union = getattr(metric, "prism_union", None)  # the compiled exact engine (issue 13)
+    union = getattr(metric, "prism_union", None)  # the compiled exact engine
     log.info("exact engine: %s", f"compiled (numba {importlib.metadata.version('numba')})"
              if union is not None and union.AVAILABLE else "numpy")
 

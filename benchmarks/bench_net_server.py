@@ -1,6 +1,6 @@
 """Benchmark: the runner with the nets in each worker against the nets in one process (``NetServer``).
 
-Streams the same rows through ``s23dr.runner.predict_rows`` with ``--workers`` workers, with
+Streams the same rows through ``s23dr.run.runner.predict_rows`` with ``--workers`` workers, with
 and without the net server (interleaved, ``--repeat`` rounds), and prints the median wall
 seconds per scene of each, their ratio, the server's batching (requests per forward: how many
 scenes' patches shared a forward) and whether both gave the same wireframes. On a CUDA machine
@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from s23dr.data import add_members_arg, iter_rows  # noqa: E402
-from s23dr.runner import predict_rows  # noqa: E402
+from s23dr.run.runner import predict_rows  # noqa: E402
 
 
 def main() -> None:

@@ -1,6 +1,6 @@
 """Benchmark: the runner's throughput with 1 and 2 workers (and in-flight limits), same rows, one run.
 
-Streams ``--data`` through ``s23dr.runner.predict_rows`` as ``script.py`` does (rows read by
+Streams ``--data`` through ``s23dr.run.runner.predict_rows`` as ``script.py`` does (rows read by
 ``s23dr.data.iter_rows`` in this process, predicted in the workers; no scoring) for every
 setting in turn, ``--repeat`` rounds with the settings interleaved, and prints the median
 wall seconds per scene of each and its speed-up over the first setting.
@@ -11,7 +11,7 @@ wall seconds per scene of each and its speed-up over the first setting.
 A setting is ``WORKERS:MAX_INFLIGHT:ROWS``; ``workers=1`` runs inline (this process's threads).
 ``ROWS`` is ``enc`` for encoded rows (``iter_rows(encoded=True)``, what ``script.py`` reads: the
 PNG bytes go to the worker, which decodes them) or ``pil`` for rows decoded here with PIL and
-sent to the workers as rasters (before issue 13).
+sent to the workers as rasters (the slower way, for comparison).
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from s23dr.data import add_members_arg, iter_rows  # noqa: E402
-from s23dr.runner import predict_rows  # noqa: E402
+from s23dr.run.runner import predict_rows  # noqa: E402
 
 
 def rows(sources: list[str], n: int, encoded: bool = True):

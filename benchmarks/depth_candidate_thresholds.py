@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from s23dr.data import add_members_arg, iter_rows  # noqa: E402
 from s23dr.metric import hss  # noqa: E402
-from s23dr.pointnet.candidates import RECOMMENDED  # noqa: E402
+from s23dr.pointnet.stage1.clusters import RECOMMENDED  # noqa: E402
 from s23dr.methods import get_method  # noqa: E402
 from s23dr.sample import Scene  # noqa: E402
 
@@ -44,7 +44,7 @@ def _init(grids) -> None:
 def _scene(row) -> dict[tuple[float, float, float], tuple[float, float, float]]:
     """HSS / F1 / IoU of one scene at every (vertex, single-view, edge) threshold triple."""
     pipe = get_method("pointnet-mv")
-    pipe.cfg = replace(pipe.cfg, fallback=None, candidates=replace(RECOMMENDED, lift_min_views=1))
+    pipe.cfg = replace(pipe.cfg, fallback=None, stage1=replace(pipe.cfg.stage1, clusters=replace(RECOMMENDED, lift_min_views=1)))
     scene = Scene.from_row(row)
     gt = scene.gt
     scored = pipe.score(scene)

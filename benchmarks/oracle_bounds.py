@@ -32,7 +32,7 @@ It also prints how far the entry's vertices lie from the nearest GT vertex (the 
 ``--snap`` are what perfect offsets rescue.
 
 ``baseline`` (the official default) runs on the same rows, so every line also prints its
-ratio to it (issue 4's target: 1.8x). ``--json`` writes the numbers of every ``--data`` source,
+ratio to it. ``--json`` writes the numbers of every ``--data`` source,
 ``--figure`` a bar chart of each row's mean HSS per source.
 """
 from __future__ import annotations
@@ -52,7 +52,8 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from s23dr.data import add_members_arg, iter_rows  # noqa: E402
-from s23dr.methods import get_method, use_weights  # noqa: E402
+from s23dr.entry import use_weights  # noqa: E402
+from s23dr.methods import get_method  # noqa: E402
 from s23dr.metric import hss  # noqa: E402
 from s23dr.sample import Scene, Wireframe  # noqa: E402
 

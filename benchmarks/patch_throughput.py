@@ -3,7 +3,7 @@
     python benchmarks/patch_throughput.py --data data/val25 --limit 12 [--scenes-projected 25000]
     python benchmarks/patch_throughput.py --memory 30000   # anonymous memory: mapped vs loaded patch shards
 
-The first form runs the shipped recipe's two patch steps (``retrain.RECIPES["colmap"]``, the
+The first form runs the shipped recipe's two patch steps (``RECIPES["colmap"]``, the
 ``cpu`` config's points per patch; edge patches over the shipped ``weights/vertex_net``) in this
 process with one worker and one thread, and reports CPU seconds per scene and per patch, bytes
 per patch on disk and, scaled linearly, CPU hours and disk for ``--scenes-projected`` scenes.
@@ -31,11 +31,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def throughput(data: str, split: str | None, limit: int, projected: int) -> dict:
     import torch
 
-    from s23dr.pointnet import retrain
-    from s23dr.pointnet.dataset_gen import generate, summarize_folder
+    from s23dr.training import retrain
+    from s23dr.training.recipe import RECIPES
+    from s23dr.training.dataset_gen import generate, summarize_folder
 
     torch.set_num_threads(1)
-    settings = retrain.Settings(retrain.RECIPES["colmap"], retrain.Sources(data, split))
+    settings = retrain.Settings(RECIPES["colmap"], retrain.Sources(data, split))
     out: dict = {"data": data, "split": split, "scenes": limit, "config": settings.recipe.config}
     with tempfile.TemporaryDirectory() as tmp:
         run = retrain.Run(settings, Path(tmp), progress=False)
@@ -65,7 +66,7 @@ def _epoch_peak(folder: str, mapped: bool) -> dict:
     """Child process: one shuffled epoch of 128-patch batches; memory in MB."""
     import torch
 
-    from s23dr.pointnet.train import PatchDataset, load_shards
+    from s23dr.training.data import PatchDataset, load_shards
 
     torch.set_num_threads(1)
 
@@ -88,7 +89,7 @@ def _epoch_peak(folder: str, mapped: bool) -> dict:
 def memory(n: int) -> dict:
     import torch
 
-    from s23dr.pointnet.train import synthetic_patches, write_shards
+    from s23dr.training.data import synthetic_patches, write_shards
 
     with tempfile.TemporaryDirectory() as tmp:
         chunk = 5000

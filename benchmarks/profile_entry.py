@@ -47,7 +47,7 @@ log = logging.getLogger("profile_entry")
 STAGES: tuple[tuple[str, str, str], ...] = (
     ("s23dr.sample", "read_colmap_zip", "decode: COLMAP parse"),
     ("s23dr.pointnet.predict", "stage_scene", "stage 1: depth fusion (fused routes)"),
-    ("s23dr.pointnet.candidates", "line_end_blobs", "stage 1: line ends (fused-lines)"),
+    ("s23dr.pointnet.stage1.lines3d", "line_candidates", "stage 1: 3D lines (fused-3d)"),
     ("s23dr.pointnet.predict", "find_candidates", "stage 1 (candidates)"),
     ("s23dr.pointnet.predict", "dot_candidates", "dot candidates"),
     ("s23dr.pointnet.patches", "SceneContext.labels", "point labels (views' Gestalt/ADE at points)"),

@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from s23dr.pointnet.patches import Patches  # noqa: E402
 from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline  # noqa: E402
-from s23dr.pointnet.train import PatchDataset, split_tail  # noqa: E402
+from s23dr.training.data import PatchDataset, split_tail  # noqa: E402
 
 
 def main() -> None:

@@ -37,7 +37,8 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from s23dr.pointnet.candidates import RECOMMENDED, Lifted, scene_clusters  # noqa: E402
+from s23dr.pointnet.stage1.clusters import RECOMMENDED, scene_clusters
+from s23dr.pointnet.stage1.depth_fallback import Lifted  # noqa: E402
 from s23dr.pointnet.multiview import dot_view_counts  # noqa: E402
 from s23dr.pointnet.stage1 import ROUTES, run_stage1  # noqa: E402
 from s23dr.sample import Scene  # noqa: E402

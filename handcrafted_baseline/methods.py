@@ -1,17 +1,15 @@
-"""Registers the methods "baseline" (official defaults) and "baseline-tuned" (weights/baseline_tuned.json)."""
+"""Registers the methods "baseline" (official defaults) and "baseline-tuned" (the weights folder's baseline_tuned.json)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
+from s23dr.entry import BASELINE_JSON, weights_file
 from s23dr.methods import register
 from s23dr.sample import Scene, Wireframe
 
 from .params import Params, load_params
 from .predict import predict
-
-TUNED_PATH = Path(__file__).resolve().parents[1] / "weights" / "baseline_tuned.json"
-
 
 @dataclass(frozen=True)
 class Baseline:
@@ -34,9 +32,7 @@ def baseline() -> Baseline:
 @register("baseline-tuned")
 def baseline_tuned(path: Path | None = None) -> Baseline:
     """The baseline with the tuned ``Params`` from ``baseline_tuned.json`` in the weights folder (``weights/``)."""
-    from s23dr.methods import weights_dir
-
-    path = Path(path) if path is not None else weights_dir() / TUNED_PATH.name
+    path = Path(path) if path is not None else weights_file(BASELINE_JSON)
     if not path.is_file():
         raise FileNotFoundError(
             f"{path} is missing: make it with "

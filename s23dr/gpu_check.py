@@ -20,7 +20,7 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from .pointnet.device import DEVICE_ENV
+from .device import DEVICE_ENV
 from .sample import Scene, Wireframe
 
 log = logging.getLogger(__name__)

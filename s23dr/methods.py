@@ -9,22 +9,16 @@ Modules register their methods with ``@register("name")`` on a zero-argument fac
 the modules that hold methods are imported lazily on first lookup so that importing
 this registry stays cheap.
 
-Methods read their weights (``vertex_net.*``, ``edge_net.*``, ``pointnet_tuned.json``,
-``baseline_tuned.json``) from ``weights_dir()``: the repository's ``weights/``, or the folder
-that ``use_weights(DIR)`` (``script.py --weights DIR``, ``s23dr.evaluate --weights DIR``)
-chose. The choice travels in the ``S23DR_WEIGHTS`` environment variable, so worker
-processes (forked or spawned) see it too.
+Methods read their weights from the folder ``s23dr.entry.weights_dir()`` names (the entry
+contract: the layout of a weights folder and how a process chooses one).
 """
 from __future__ import annotations
 
 import importlib
 import logging
-import os
-import sys
-from contextlib import contextmanager
-from pathlib import Path
-from typing import Callable, Iterator, Protocol
+from typing import Callable, Protocol
 
+from .entry import EDGE_NET, VERTEX_NET, weights_folder
 from .sample import Scene, Wireframe
 
 
@@ -38,51 +32,12 @@ class Method(Protocol):
         ...
 
 
-#: the shipped entry's weights (the default of ``weights_dir``)
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights"
-WEIGHTS_ENV = "S23DR_WEIGHTS"
-
-
-def weights_dir() -> Path:
-    """The folder the methods read their weights from (``DEFAULT_WEIGHTS`` unless ``use_weights``)."""
-    return Path(os.environ.get(WEIGHTS_ENV) or DEFAULT_WEIGHTS)
-
-
-def use_weights(folder: str | os.PathLike | None) -> Path:
-    """Read the methods' weights from ``folder`` from now on, here and in worker processes started later.
-
-    ``None`` goes back to ``DEFAULT_WEIGHTS``. Method instances the runner cached for the
-    previous folder are dropped.
-    """
-    if folder is None:
-        os.environ.pop(WEIGHTS_ENV, None)
-    else:
-        path = Path(folder).expanduser().resolve()
-        if not path.is_dir():
-            raise FileNotFoundError(f"weights folder {path} does not exist")
-        os.environ[WEIGHTS_ENV] = str(path)
-    runner = sys.modules.get("s23dr.runner")
-    if runner is not None:
-        runner._METHODS.clear()  # per-process instances, built with the previous folder's weights
-    return weights_dir()
-
-
-@contextmanager
-def weights_folder(folder: str | os.PathLike) -> Iterator[Path]:
-    """``use_weights(folder)`` for the duration of a ``with`` block, then the previous folder again."""
-    previous = os.environ.get(WEIGHTS_ENV)
-    try:
-        yield use_weights(folder)
-    finally:
-        use_weights(previous)
-
-
 _FACTORIES: dict[str, Callable[[], Method]] = {}
 #: modules whose import registers methods, by method-name prefix (imported only when needed,
 #: so that e.g. the baseline never pays for importing torch)
 _PROVIDERS: dict[str, str] = {
     "baseline": "handcrafted_baseline.methods",
-    "pointnet": "s23dr.pointnet.predict",
+    "pointnet": "s23dr.pointnet.variants",
 }
 
 
@@ -144,6 +99,6 @@ def method_spec(spec: str) -> Method:
         return get_method(name)
     with weights_folder(folder):
         method = get_method(name)
-        for net in ("vertex_net", "edge_net"):  # loaded now, from DIR
+        for net in (VERTEX_NET, EDGE_NET):  # loaded now, from DIR
             getattr(method, net, None)
     return method

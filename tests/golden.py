@@ -19,7 +19,9 @@ from typing import Any
 
 import numpy as np
 
-ABLATION_COLMAP = Path(__file__).resolve().parents[1] / "weights" / "colmap"
+from s23dr.entry import ABLATION
+
+REPO = Path(__file__).resolve().parents[1]
 
 GOLDEN = Path(__file__).resolve().parent / "data" / "golden_predictions.json"
 #: (seed, variant) of the scenes, at ``IMAGE_SIZE``
@@ -29,7 +31,7 @@ IMAGE_SIZE = (384, 288)
 #: label -> method spec (``methods.method_spec``: NAME or NAME@WEIGHTS_FOLDER)
 METHODS: dict[str, str] = {
     "entry": "pointnet-fused-tuned",
-    "colmap-ablation": f"pointnet-tuned@{ABLATION_COLMAP}",
+    "colmap-ablation": f"pointnet-tuned@{ABLATION}",
     "baseline-tuned": "baseline-tuned",
 }
 
@@ -80,7 +82,8 @@ def main(argv: list[str] | None = None) -> None:
     got = predictions()
     if a.write:
         GOLDEN.parent.mkdir(parents=True, exist_ok=True)
-        GOLDEN.write_text(json.dumps({"image_size": IMAGE_SIZE, "methods": METHODS, "scenes": got}, indent=0) + "\n")
+        GOLDEN.write_text(json.dumps({"image_size": IMAGE_SIZE, "methods": {k: v.replace(str(REPO) + "/", "") for k, v in METHODS.items()},
+                                     "scenes": got}, indent=0) + "\n")
         print(f"wrote {GOLDEN}")
     else:
         print(json.dumps({k: {m: len(v[m]["vertices"]) for m in METHODS} for k, v in got.items()}, indent=1))

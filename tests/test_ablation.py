@@ -1,7 +1,7 @@
 """Edge precision/recall, the paper's Table I (ablation) and the threshold sweeps of ``s23dr.evaluate``.
 
 Nothing here needs trained weights: stand-in methods take the pointnet names in a
-monkeypatched registry, and a stand-in pipeline implements ``evaluate.ThresholdPipeline`` (``s23dr.sweep``'s).
+monkeypatched registry, and a stand-in pipeline implements ``sweep.ThresholdPipeline`` (``s23dr.run.sweep``'s).
 """
 from __future__ import annotations
 
@@ -14,7 +14,11 @@ import numpy as np
 import pytest
 
 from rowfactory import tiny_row
-from s23dr import evaluate, methods, runner
+from s23dr import methods
+from s23dr.run import runner
+from s23dr.evaluate import ablation as ablation_table
+from s23dr.evaluate import cli
+from s23dr.run import sweep
 from s23dr.data import ERROR_KEY, write_shards
 from s23dr.edge_metrics import EdgePR, edge_precision_recall, pooled
 from s23dr.metric import hss
@@ -131,9 +135,9 @@ def registry(monkeypatch):
 
 def test_ablation_table_on_two_scenes(registry):
     data = rows(2)
-    report = evaluate.ablation(data, workers=1, progress=False)
+    report = ablation_table.ablation(data, workers=1, progress=False)
     table = {e["method"]: e for e in report["table"]}
-    assert [e["method"] for e in report["table"]] == [m for _, m in evaluate.ABLATION]
+    assert [e["method"] for e in report["table"]] == [m for _, m in ablation_table.ABLATION]
     assert [e["label"] for e in report["table"]][-4:] == ["+ edge classification", "+ test-time rotations",
                                                           "+ multi-view triangulation", "+ tuned thresholds, sparse fallback"]
     assert all(e["status"] == "ok" and e["n"] == 2 for e in table.values())
@@ -150,11 +154,11 @@ def test_ablation_table_on_two_scenes(registry):
     assert ratios[("pointnet", "baseline-tuned")]["hss"] == pytest.approx(1.0 / want)
     assert ratios[("pointnet", "baseline")]["hss"] == pytest.approx(1.0 / base["hss"])
     assert ratios[("pointnet", "baseline")]["paper_hss"] == pytest.approx(0.286 / 0.148)
-    text = evaluate.format_ablation(report)
-    for label, _ in evaluate.ABLATION:
+    text = ablation_table.format_ablation(report)
+    for label, _ in ablation_table.ABLATION:
         assert label in text
     assert "edge P" in text and "HSS ratio pointnet / baseline-tuned" in text and "(paper 1.227)" in text
-    assert len(report["records"]) == 2 * len(evaluate.ABLATION) and all("edge_precision" in r for r in report["records"])
+    assert len(report["records"]) == 2 * len(ablation_table.ABLATION) and all("edge_precision" in r for r in report["records"])
 
 
 def test_ablation_unavailable_methods_are_na_rows(registry, monkeypatch):
@@ -163,7 +167,7 @@ def test_ablation_unavailable_methods_are_na_rows(registry, monkeypatch):
     data = rows(4)
     data[1] = {"order_id": "broken", ERROR_KEY: "shard-0.tar: cannot decode member broken.depth.00.png",
                "wf_vertices": data[1]["wf_vertices"], "wf_edges": data[1]["wf_edges"]}
-    report = evaluate.ablation(data, workers=1, progress=False)
+    report = ablation_table.ablation(data, workers=1, progress=False)
     table = {e["method"]: e for e in report["table"]}
     assert table["pointnet-vertexclass"]["status"] == "n/a"
     assert table["pointnet-vertexclass"]["reason"] == "not registered"
@@ -174,7 +178,7 @@ def test_ablation_unavailable_methods_are_na_rows(registry, monkeypatch):
     base = table["baseline"]
     assert base["status"] == "ok" and base["n"] == 4 and base["n_failed"] == 1
     assert all(r["hss"] is None for r in report["ratios"] if r["numerator"] == "pointnet")  # the full pipeline is n/a
-    text = evaluate.format_ablation(report)
+    text = ablation_table.format_ablation(report)
     assert "n/a (not registered)" in text and "n/a (FileNotFoundError: weights/vertex_net.json is missing)" in text
     assert "HSS ratio pointnet / baseline: n/a" in text
 
@@ -220,15 +224,15 @@ class SweepStandin:
 
 
 def test_stand_in_follows_the_protocol():
-    assert evaluate.supports_sweep(SweepStandin()) and isinstance(SweepStandin(), evaluate.ThresholdPipeline)
-    assert not evaluate.supports_sweep(_Fn(_drop3))
+    assert sweep.supports_sweep(SweepStandin()) and isinstance(SweepStandin(), sweep.ThresholdPipeline)
+    assert not sweep.supports_sweep(_Fn(_drop3))
 
 
 def test_sweep_finds_the_thresholds_and_scores_each_scene_once(registry):
     registry("pointnet", SweepStandin)
     SweepStandin.calls.update(score=0, assemble=0)
     grid = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
-    sw = evaluate.sweep_thresholds(rows(2), "pointnet", workers=1, vertex_grid=grid, edge_grid=grid, progress=False)
+    sw = sweep.sweep_thresholds(rows(2), "pointnet", workers=1, vertex_grid=grid, edge_grid=grid, progress=False)
     assert sw["status"] == "ok" and sw["n"] == 2 and sw["n_failed"] == 0
     v, e = sw["vertex"], sw["edge"]
     assert v["thresholds"] == [*grid[:5], 0.59, *grid[5:]]  # the paper's value joins the grid
@@ -244,16 +248,16 @@ def test_sweep_finds_the_thresholds_and_scores_each_scene_once(registry):
     eat = dict(zip(e["thresholds"], zip(e["hss"], e["f1"], e["iou"], e["edge_precision"], e["edge_recall"])))
     assert eat[0.5][1] == 1.0 and eat[0.5][2] < 1.0 and eat[0.5][3] == pytest.approx(7 / 9)  # F1 is unaffected
     assert eat[0.6][0] == pytest.approx(1.0) and eat[0.7][0] == pytest.approx(1.0) and eat[0.8][0] == 0.0
-    assert "best vertex threshold 0.59" in evaluate.format_sweep(sw)
+    assert "best vertex threshold 0.59" in sweep.format_sweep(sw)
 
 
 def test_sweep_holds_the_best_vertex_threshold_not_the_papers(registry):
     registry("pointnet", lambda: SweepStandin(p_gt=0.5))  # GT vertices die above 0.5
     grid = (0.2, 0.4, 0.5, 0.7)
-    best = evaluate.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, progress=False)
+    best = sweep.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, progress=False)
     assert best["vertex"]["best"] == 0.5 and best["edge"]["vertex_threshold"] == 0.5
     assert best["edge"]["best"] == 0.65 and best["edge"]["best_hss"] == pytest.approx(1.0)
-    paper = evaluate.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, hold="paper",
+    paper = sweep.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, hold="paper",
                                       progress=False)
     assert paper["edge"]["vertex_threshold"] == 0.59 and max(paper["edge"]["hss"]) == 0.0
     assert paper["vertex"] == best["vertex"]
@@ -275,10 +279,10 @@ def test_joint_sweep_finds_the_best_pair_that_one_at_a_time_misses(registry, tmp
 
     registry("pointnet", JointStandin)
     grid = (0.2, 0.4, 0.5, 0.6, 0.7)
-    one = evaluate.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, progress=False)
+    one = sweep.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, progress=False)
     assert max(one["vertex"]["hss"]) == 0.0 and one["vertex"]["best"] == 0.59  # every GT edge lost at 0.65
     assert one["edge"]["best_hss"] < 0.9
-    sw = evaluate.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, hold="joint", progress=False)
+    sw = sweep.sweep_thresholds(rows(2), "pointnet", vertex_grid=grid, edge_grid=grid, hold="joint", progress=False)
     jt = sw["joint"]
     assert (jt["best_vertex"], jt["best_edge"]) == (0.4, 0.6) and jt["best_hss"] == pytest.approx(1.0)
     assert sw["edge"]["vertex_threshold"] == 0.4 and sw["edge"]["best"] == 0.6
@@ -291,25 +295,25 @@ def test_joint_sweep_finds_the_best_pair_that_one_at_a_time_misses(registry, tmp
             wfs = [pipe.assemble(pipe.score(sc), v, e) for sc in scenes]
             want = np.mean([hss(w.vertices, w.edges, sc.gt.vertices, sc.gt.edges).hss for w, sc in zip(wfs, scenes)])
             assert jt["hss"][i][j] == pytest.approx(want, abs=1e-9)
-    assert "joint grid (6 x 6): best vertex 0.40, edge 0.60" in evaluate.format_sweep(sw)
-    assert evaluate.best_thresholds(sw, "src")["vertex_threshold"] == 0.4
-    paths = evaluate.sweep_figures(sw, tmp_path)
+    assert "joint grid (6 x 6): best vertex 0.40, edge 0.60" in sweep.format_sweep(sw)
+    assert sweep.best_thresholds(sw, "src")["vertex_threshold"] == 0.4
+    paths = sweep.sweep_figures(sw, tmp_path)
     assert (tmp_path / "joint_threshold.png") in paths and (tmp_path / "joint_threshold.png").stat().st_size > 0
 
 
 def test_sweep_of_a_method_without_the_protocol_is_na(registry):
     registry("pointnet", lambda: _Fn(_drop3))
-    sw = evaluate.sweep_thresholds(rows(2), "pointnet", vertex_grid=(0.5,), edge_grid=(0.5,), progress=False)
+    sw = sweep.sweep_thresholds(rows(2), "pointnet", vertex_grid=(0.5,), edge_grid=(0.5,), progress=False)
     assert sw["status"] == "n/a" and "score()/assemble()" in sw["reason"]
-    assert "n/a" in evaluate.format_sweep(sw)
-    assert evaluate.sweep_thresholds(rows(1), "no-such-method", progress=False)["reason"] == "not registered"
+    assert "n/a" in sweep.format_sweep(sw)
+    assert sweep.sweep_thresholds(rows(1), "no-such-method", progress=False)["reason"] == "not registered"
 
 
 def test_command_line_ablation_with_sweeps(registry, tmp_path, capsys):
     registry("pointnet", SweepStandin)
     write_shards(rows(3), tmp_path / "shards")
     figs = tmp_path / "figs"
-    code = evaluate.main(["--data", str(tmp_path / "shards"), "--ablation", "--workers", "2", "--limit", "2",
+    code = cli.main(["--data", str(tmp_path / "shards"), "--ablation", "--workers", "2", "--limit", "2",
                           "--vertex-grid", "0.1:0.9:0.2", "--edge-grid", "0.3,0.6,0.8",
                           "--json", str(tmp_path / "r.json"), "--figures", str(figs)])
     assert code == 0
@@ -317,7 +321,7 @@ def test_command_line_ablation_with_sweeps(registry, tmp_path, capsys):
     assert "Table I" in out and "+ vertex classification" in out and "HSS ratio pointnet / baseline" in out
     assert "best vertex threshold 0.59" in out and "best edge threshold 0.65" in out
     report = json.loads((tmp_path / "r.json").read_text())
-    assert [e["status"] for e in report["ablation"]["table"]] == ["ok"] * len(evaluate.ABLATION)
+    assert [e["status"] for e in report["ablation"]["table"]] == ["ok"] * len(ablation_table.ABLATION)
     assert report["sweep"]["vertex"]["thresholds"] == [0.1, 0.3, 0.5, 0.59, 0.7, 0.9]
     assert report["sweep"]["n"] == 2
     for name in ("vertex_threshold.png", "edge_threshold.png", "hss_hist.png"):
@@ -326,12 +330,12 @@ def test_command_line_ablation_with_sweeps(registry, tmp_path, capsys):
 
 
 def test_saved_thresholds_feed_pointnet_tuned(registry, tmp_path):
-    from s23dr.pointnet.predict import load_thresholds
+    from s23dr.pointnet.variants import load_thresholds
 
     registry("pointnet", lambda: SweepStandin(p_gt=0.5))
     write_shards(rows(2), tmp_path / "shards")
     out = tmp_path / "tuned.json"
-    assert evaluate.main(["--data", str(tmp_path / "shards"), "--sweep", "--workers", "1", "--vertex-grid", "0.2,0.4,0.5,0.7",
+    assert cli.main(["--data", str(tmp_path / "shards"), "--sweep", "--workers", "1", "--vertex-grid", "0.2,0.4,0.5,0.7",
                           "--edge-grid", "0.2,0.4,0.5,0.7", "--save-thresholds", str(out)]) == 0
     saved = json.loads(out.read_text())
     assert saved["source"] == str(tmp_path / "shards") and saved["n_scenes"] == 2
@@ -339,4 +343,4 @@ def test_saved_thresholds_feed_pointnet_tuned(registry, tmp_path):
     with pytest.raises(FileNotFoundError, match="--save-thresholds"):
         load_thresholds(tmp_path / "none.json")
     with pytest.raises(SystemExit):
-        evaluate.parse_args(["--data", "x", "--methods", "baseline", "--save-thresholds", str(out)])
+        cli.parse_args(["--data", "x", "--methods", "baseline", "--save-thresholds", str(out)])

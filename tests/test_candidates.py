@@ -9,7 +9,7 @@ import pytest
 from rowfactory import tiny_row
 from s23dr.colors import GESTALT
 from s23dr.geometry import Camera
-from s23dr.pointnet.candidates import (RECOMMENDED, CandidateConfig, Clusters, find_candidates, merge_clusters,
+from s23dr.pointnet.stage1.clusters import (RECOMMENDED, CandidateConfig, Clusters, find_candidates, merge_clusters,
                                        merge_groups, regroup, view_clusters)
 from s23dr.sample import Scene, View
 

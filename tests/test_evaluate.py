@@ -10,10 +10,11 @@ import pytest
 
 import standin_methods  # noqa: F401  (registers the stand-in methods)
 from rowfactory import tiny_row
-from s23dr import evaluate
+from s23dr.evaluate import cli
+from s23dr.evaluate import records
 from s23dr.data import write_shards
 from s23dr.metric import hss
-from s23dr.runner import predict_rows
+from s23dr.run.runner import predict_rows
 from s23dr.submission import SubmissionWriter
 
 
@@ -27,7 +28,7 @@ def rows(n: int) -> list[dict]:
 
 
 def test_table_per_method_on_three_scenes():
-    report = evaluate.evaluate_methods(rows(3), ["standin-gt", "standin-shifted"], workers=2, progress=False)
+    report = records.evaluate_methods(rows(3), ["standin-gt", "standin-shifted"], workers=2, progress=False)
     recs = report["records"]
     assert len(recs) == 6 and {r["method"] for r in recs} == {"standin-gt", "standin-shifted"}
     assert set(recs[0]) >= {"method", "order_id", "hss", "f1", "iou", "seconds", "used", "reason", "failed"}
@@ -37,7 +38,7 @@ def test_table_per_method_on_three_scenes():
     assert 0 < shifted["hss"] < 1 and shifted["f1"] == 1.0  # 0.3 m is inside the vertex threshold
     for key in ("q5", "q25", "q50", "q75", "q95", "sec_median", "sec_mean", "n_failed"):
         assert key in gt
-    table = evaluate.format_table(report["summary"])
+    table = records.format_table(report["summary"])
     assert "standin-shifted" in table and "q95" in table and "1.0000" in table
 
 
@@ -51,7 +52,7 @@ def test_submission_scoring_matches_direct_scoring_and_counts_missing(tmp_path):
                 writer.write_wireframe(r.order_id, r.wireframe)
             direct[r.order_id] = r.wireframe
         predict_rows(data, "standin-shifted", fallback=None, on_result=keep, progress=False)
-    out = evaluate.score_submission(data, path, workers=1)
+    out = records.score_submission(data, path, workers=1)
     recs = {r["order_id"]: r for r in out["records"]}
     for k, row in enumerate(data):
         oid = row["order_id"]
@@ -65,7 +66,7 @@ def test_submission_scoring_matches_direct_scoring_and_counts_missing(tmp_path):
 def test_command_line_writes_json_and_figures(tmp_path, capsys):
     write_shards(rows(3), tmp_path / "shards")
     figs = tmp_path / "figs"
-    code = evaluate.main(["--data", str(tmp_path / "shards"), "--methods", "standin-gt,standin-shifted",
+    code = cli.main(["--data", str(tmp_path / "shards"), "--methods", "standin-gt,standin-shifted",
                           "--workers", "1", "--limit", "2", "--json", str(tmp_path / "r.json"),
                           "--figures", str(figs), "--draw", "2"])
     assert code == 0
@@ -83,19 +84,19 @@ def test_parts_of_the_rows_score_disjointly_and_merge_to_the_whole(tmp_path, cap
     write_shards(rs, tmp_path / "shards", shard_size=2)  # 3 files: 2 + 2 + 1 rows
     whole = tmp_path / "whole.json"
     common = ["--data", str(tmp_path / "shards"), "--methods", "baseline", "--workers", "1"]
-    assert evaluate.main([*common, "--json", str(whole)]) == 0
+    assert cli.main([*common, "--json", str(whole)]) == 0
     parts = []
     for i in range(2):
         parts.append(tmp_path / f"part{i}.json")
-        assert evaluate.main([*common, "--num-shards", "2", "--shard-index", str(i), "--json", str(parts[-1])]) == 0
+        assert cli.main([*common, "--num-shards", "2", "--shard-index", str(i), "--json", str(parts[-1])]) == 0
     ids = [{r["order_id"] for r in json.loads(p.read_text())["records"]} for p in parts]
     assert not ids[0] & ids[1] and ids[0] | ids[1] == {r["order_id"] for r in rs}
     capsys.readouterr()
     merged = tmp_path / "merged.json"
-    assert evaluate.main(["--merge", *map(str, parts), "--json", str(merged)]) == 0
+    assert cli.main(["--merge", *map(str, parts), "--json", str(merged)]) == 0
     assert "baseline" in capsys.readouterr().out
     got, want = (json.loads(p.read_text())["summary"]["baseline"] for p in (merged, whole))
     assert got["n_rows"] == want["n_rows"] == 5 and abs(got["hss"] - want["hss"]) < 1e-12
-    assert evaluate.main(["--merge", str(parts[0]), str(parts[0])]) == 1  # overlapping parts are refused
+    assert cli.main(["--merge", str(parts[0]), str(parts[0])]) == 1  # overlapping parts are refused
     with pytest.raises(SystemExit):  # a part needs --json, and no sweep
-        evaluate.main([*common, "--num-shards", "2", "--shard-index", "0"])
+        cli.main([*common, "--num-shards", "2", "--shard-index", "0"])

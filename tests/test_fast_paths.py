@@ -14,12 +14,13 @@ from PIL import Image
 
 from s23dr import sample
 from s23dr.colors import GESTALT, VERTEX_CLASSES
-from s23dr.pointnet import candidates as cand
-from s23dr.pointnet.config import CONFIGS
+from s23dr.pointnet import gestalt as gestalt_mod
+from s23dr.training.config import CONFIGS
 from s23dr.pointnet.models import EdgeNet, VertexNet
 from s23dr.pointnet.pairs import PairConfig, edge_labels
 from s23dr.pointnet.patches import Patches, SceneContext
-from s23dr.pointnet.predict import ChannelsLast, PointNetPipeline, PipelineConfig, tta_rotation_matrices
+from s23dr.pointnet.forward import ChannelsLast
+from s23dr.pointnet.predict import PointNetPipeline, PipelineConfig, tta_rotation_matrices
 from s23dr.sample import Scene
 
 torch.set_num_threads(1)
@@ -102,23 +103,23 @@ def test_colour_masks_equal_inrange_and_the_cache_follows_the_image():
     img = _palette_image(rng)
     for rgb in [*GESTALT.values(), (1, 2, 3), (7, 7, 7)]:
         c = np.asarray(rgb, dtype=np.uint8)
-        assert np.array_equal(cand.colour_mask(img, rgb), cv2.inRange(img, c, c)), rgb
-    assert cand.gestalt_classes(img) is cand.gestalt_classes(img)  # computed once
+        assert np.array_equal(gestalt_mod.colour_mask(img, rgb), cv2.inRange(img, c, c)), rgb
+    assert gestalt_mod.gestalt_classes(img) is gestalt_mod.gestalt_classes(img)  # computed once
     other = img.copy()  # another array: its own class image
     other[:4, :4] = GESTALT["apex"]
-    assert np.array_equal(cand.colour_mask(other, GESTALT["apex"]) > 0, (other == GESTALT["apex"]).all(axis=2))
-    n = len(cand._IMAGE_CACHE)
+    assert np.array_equal(gestalt_mod.colour_mask(other, GESTALT["apex"]) > 0, (other == GESTALT["apex"]).all(axis=2))
+    n = len(gestalt_mod._IMAGE_CACHE)
     del img, other
     gc.collect()
-    assert len(cand._IMAGE_CACHE) == n - 2  # entries die with their images
+    assert len(gestalt_mod._IMAGE_CACHE) == n - 2  # entries die with their images
 
 
 def test_blob_stats_equal_colour_blobs():
     img = _palette_image(np.random.default_rng(1))
     for name in VERTEX_CLASSES:
-        _lab, stats, cents = cand.colour_blobs(img.copy(), GESTALT[name])
-        s2, c2 = cand.blob_stats(img, GESTALT[name])  # no colour_blobs call on img yet: computed
-        s3, c3 = cand.blob_stats(img, GESTALT[name])  # cached
+        _lab, stats, cents = gestalt_mod.colour_blobs(img.copy(), GESTALT[name])
+        s2, c2 = gestalt_mod.blob_stats(img, GESTALT[name])  # no colour_blobs call on img yet: computed
+        s3, c3 = gestalt_mod.blob_stats(img, GESTALT[name])  # cached
         assert np.array_equal(stats, s2) and np.array_equal(cents, c2) and s3 is s2
 
 
@@ -144,7 +145,7 @@ def test_sparse_class_pixels_equal_the_full_image_passes():
 
     for seed in range(3):
         img = _strokes_image(np.random.default_rng(seed))
-        cls = cand.gestalt_classes(img)
+        cls = gestalt_mod.gestalt_classes(img)
         for name in SPARSE_CLASSES:
             idx = _COLOUR_INDEX[tuple(GESTALT[name])]
             ys, xs = class_pixels(img, idx)
@@ -165,7 +166,7 @@ def test_sparse_class_pixels_equal_the_full_image_passes():
                 mask[by:by + bh, bx:bx + bw], connectivity=8, ltype=cv2.CV_32S)
             lab_ref = np.zeros(mask.shape, np.int32)
             lab_ref[by:by + bh, bx:bx + bw] = crop_ref
-            lab, stats, cents = cand.colour_blobs(img.copy(), GESTALT[name])
+            lab, stats, cents = gestalt_mod.colour_blobs(img.copy(), GESTALT[name])
             assert np.array_equal(lab, lab_ref), name
             assert np.array_equal(stats[1:, :2] - [bx, by], stats_ref[1:, :2]) and \
                 np.array_equal(stats[1:, 2:], stats_ref[1:, 2:]) and np.allclose(cents[1:] - [bx, by], cents_ref[1:])

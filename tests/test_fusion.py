@@ -1,5 +1,6 @@
-"""Issue 19's Stage-1 routes: depth aligned and fused into the cloud's holes, stroke ends as blobs,
-the point-source flag in both nets' patches, and the routes' recall on synthetic scenes."""
+"""The Stage-1 routes past the COLMAP cloud: depth aligned and fused into the cloud's holes, the
+point-source flag in both nets' patches, the routes' recall on synthetic scenes, and the fused
+methods reading the route of their weights."""
 from __future__ import annotations
 
 import functools
@@ -11,12 +12,11 @@ from rowfactory import tiny_row
 from s23dr.colors import GESTALT
 from s23dr.geometry import Camera
 from s23dr.methods import get_method
-from s23dr.pointnet.candidates import find_candidates
+from s23dr.pointnet.stage1.clusters import find_candidates
 from s23dr.pointnet.fusion import DEPTH, FusionConfig, fit_depth, fuse, point_source, unfused
-from s23dr.pointnet.lines import LineEndConfig, junctions, line_end_blobs, stroke_ends
 from s23dr.pointnet.patches import (VERTEX_CHANNELS, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches,
                                     vertex_patches)
-from s23dr.pointnet.stage1 import ROUTES, run_stage1
+from s23dr.pointnet.stage1 import ROUTES, Route, run_stage1
 from s23dr.sample import Points, Scene, View
 
 
@@ -109,50 +109,23 @@ def test_point_source_flag_in_both_patches():
     np.testing.assert_array_equal(e.points[..., :10], g.points)
 
 
-def _stroke_view(w: int = 1024, h: int = 768) -> View:
-    g = np.zeros((h, w, 3), np.uint8)
-    g[:] = GESTALT["unclassified"]
-    g[300:306, 200:600] = GESTALT["eave"]  # a horizontal eave from x=200 to x=599
-    g[306:500, 596:602] = GESTALT["rake"]  # meets a vertical stroke at its right end
-    g[100:106, 0:300] = GESTALT["ridge"]  # leaves the picture on the left
-    g[95:112, 290:307] = GESTALT["apex"]  # a dot at the ridge's right end
-    cam = Camera(np.array([[1000.0, 0, w / 2], [0, 1000.0, h / 2], [0, 0, 1]]), np.eye(3), np.zeros(3), w, h)
-    return View("v", g, g.copy(), np.zeros((h, w), np.float32), cam, None, np.zeros(0, np.int64))
-
-
-def test_stroke_ends_and_junctions():
-    view = _stroke_view()
-    ends = stroke_ends(view)
-    assert len(ends) == 6  # two per stroke
-    j = junctions(view, LineEndConfig(min_strokes=1))
-    # kept: the eave's left end, the eave/rake corner (one junction), the rake's lower end; dropped:
-    # the ridge's end at the border and its end under the apex dot
-    assert len(j) == 3
-    assert np.abs(j - [200.5, 303]).sum(axis=1).min() < 4
-    assert np.abs(j - [599, 303]).sum(axis=1).min() < 8
-    assert np.abs(j - [599, 499.5]).sum(axis=1).min() < 4
-    assert len(junctions(view, LineEndConfig(min_strokes=2))) == 1  # only the corner joins two strokes
-    lab, stats, cents = line_end_blobs(view)
-    assert len(stats) == 4 and lab.max() == 3 and (stats[1:, 4] > 0).all()
-
-
 @pytest.mark.parametrize("variant", ["2025", "2026"])
 def test_routes_run_and_the_line_end_class_votes(variant):
     scene = tiny_scene(variant)
     for name, cfg in ROUTES.items():
         s, cands = run_stage1(scene, cfg)
-        assert cands.class_votes.shape == (len(cands), cfg.candidates.n_classes), name
+        assert cands.class_votes.shape == (len(cands), cfg.n_classes), name
         d = np.linalg.norm(cands.centers[:, None] - scene.gt.vertices[None], axis=2)
         assert (d.min(axis=0) <= 1.0).mean() >= 0.8, name
         assert (cfg.fusion is None) == (s is scene)
 
 
 def test_dot_candidates_join_line_end_candidates():
-    """Multi-view dot candidates (no ``line_end`` column) concatenate with the fused-lines route's."""
-    from s23dr.pointnet.candidates import concat_candidates
+    """Multi-view dot candidates (no ``line_end`` column) concatenate with the fused-3d route's."""
+    from s23dr.pointnet.stage1.candidates import concat_candidates
     from s23dr.pointnet.multiview import MultiViewConfig, dot_candidates
 
-    s, cands = run_stage1(tiny_scene(), ROUTES["fused-lines"])
+    s, cands = run_stage1(tiny_scene(), ROUTES["fused-3d"])
     dots = dot_candidates(s, cands.centers[:2], MultiViewConfig(candidates=True))
     both = concat_candidates(cands, dots)
     assert both.class_votes.shape == (len(cands) + len(dots), cands.class_votes.shape[1])
@@ -160,10 +133,9 @@ def test_dot_candidates_join_line_end_candidates():
     np.testing.assert_array_equal(both.class_votes[len(cands):, :-1], dots.class_votes)
 
 
-#: GT vertices with a candidate within 1 m on synthetic seeds 0-3 (2025, 2026 alternately) at 512 x 384,
-#: measured 2026-12-18: colmap (then called shipped) 90 of 114, fused-lines 96 (the validation splits: docs/RESULTS.md §9)
-def test_fused_lines_lift_the_synthetic_recall(synth_row):
-    hits = {"colmap": 0, "fused-lines": 0}
+#: GT vertices with a candidate within 1 m on synthetic seeds 0-3 (2025, 2026 alternately) at 512 x 384
+def test_fused_3d_lifts_the_synthetic_recall(synth_row):
+    hits = {"colmap": 0, "fused-3d": 0}
     n_gt = 0
     for seed in range(4):
         scene = Scene.from_row(synth_row(seed, ("2025", "2026")[seed % 2], (512, 384)))
@@ -172,16 +144,16 @@ def test_fused_lines_lift_the_synthetic_recall(synth_row):
             _, cands = run_stage1(scene, ROUTES[name])
             d = np.linalg.norm(cands.centers[:, None] - scene.gt.vertices[None], axis=2).min(axis=0)
             hits[name] += int((d <= 1.0).sum())
-    assert hits["fused-lines"] >= hits["colmap"] + 3, (hits, n_gt)
+    assert hits["fused-3d"] >= hits["colmap"] + 3, (hits, n_gt)
 
 
 def test_fused_methods_use_the_route_and_fall_back_on_the_unfused_scene():
-    from s23dr.pointnet.predict import fused_route
+    from s23dr.pointnet.variants import fused_route
 
     m = get_method("pointnet-fused-mv")
     route = ROUTES[fused_route()]  # the shipped weights' (entry.json)
-    assert m.cfg.fusion == route.fusion and m.cfg.candidates == route.candidates and route.fusion is not None
-    assert get_method("pointnet-mv").cfg.fusion is None
+    assert m.cfg.stage1 == route and route.fusion is not None
+    assert get_method("pointnet-mv").cfg.stage1 == ROUTES["colmap"]
 
 
 def test_fused_methods_read_the_route_their_weights_were_trained_on(tmp_path):
@@ -189,7 +161,7 @@ def test_fused_methods_read_the_route_their_weights_were_trained_on(tmp_path):
     import json
     import shutil
 
-    from s23dr.methods import DEFAULT_WEIGHTS, weights_folder
+    from s23dr.entry import DEFAULT_WEIGHTS, EntryError, weights_folder
 
     folder = tmp_path / "w"
     folder.mkdir()
@@ -201,28 +173,27 @@ def test_fused_methods_read_the_route_their_weights_were_trained_on(tmp_path):
         (folder / "entry.json").write_text(json.dumps({**entry, "stage1": route}))
         with weights_folder(folder):
             if route == "no-such-route":
-                with pytest.raises(ValueError, match="no-such-route"):
+                with pytest.raises(EntryError, match="no-such-route"):
                     get_method("pointnet-fused-tuned")
                 continue
             m = get_method("pointnet-fused-tuned")
-        want = ROUTES[route or "fused-lines"]
-        assert m.cfg.candidates == want.candidates and m.cfg.fusion == want.fusion
-    assert ROUTES["fused-3d"].candidates != ROUTES["fused-lines"].candidates
+        assert m.cfg.stage1 == ROUTES[route or "fused-3d"]
 
 
-@pytest.mark.parametrize("name", ["fused", "fused-3d"])
+@pytest.mark.parametrize("name", ["fused-3d", "fused-3d-vote"])
 def test_fused_recipe_makes_patches_over_the_route_with_the_flag(tmp_path, name):
     import json
     import shutil
 
-    from s23dr.methods import DEFAULT_WEIGHTS
-    from s23dr.pointnet import retrain
+    from s23dr.entry import DEFAULT_WEIGHTS
+    from s23dr.training import retrain
+    from s23dr.training.recipe import RECIPES
 
-    recipe = retrain.RECIPES[name]
+    recipe = RECIPES[name]
     run = retrain.Run(retrain.Settings(recipe, retrain.Sources("x", "train", "y")), tmp_path)
     for kind in ("vertex", "edge"):
         gen = retrain._gen_config(run, kind)
-        assert gen.fusion == ROUTES[recipe.stage1].fusion and gen.candidates == ROUTES[recipe.stage1].candidates
+        assert gen.stage1 == ROUTES[recipe.stage1]
         assert gen.vertex_patch.source_flag and gen.vertex_patch.channels == VERTEX_CHANNELS + 1
     assert retrain._gen_config(run, "edge").edge_patch.features == "xyz_rgb_gestalt_source"
     patches = retrain.STEP_NAMES.index("vertex_patches")
@@ -234,9 +205,10 @@ def test_fused_recipe_makes_patches_over_the_route_with_the_flag(tmp_path, name)
     retrain.step_package(run)
     entry = json.loads((run.weights / "entry.json").read_text())
     assert entry["stage1"] == recipe.stage1 and entry["method"] == "pointnet-fused-tuned"
-    shipped = retrain.Run(retrain.Settings(retrain.RECIPES["colmap"], retrain.Sources("x", "train", "y")), tmp_path)
+    assert (run.weights / "vote" / "vote_net.json").is_file() == name.endswith("-vote")  # the vote net it used
+    shipped = retrain.Run(retrain.Settings(RECIPES["colmap"], retrain.Sources("x", "train", "y")), tmp_path)
     assert "stage1" not in retrain.step_inputs(shipped.settings, patches)  # the colmap recipe's markers are as before
-    assert retrain._gen_config(shipped, "vertex").fusion is None
+    assert retrain._gen_config(shipped, "vertex").stage1.fusion is None
 
 
 def test_tta_benchmark_scores_what_predict_gives(synth_row):
@@ -245,7 +217,7 @@ def test_tta_benchmark_scores_what_predict_gives(synth_row):
     from pathlib import Path
 
     from s23dr.metric import hss
-    from s23dr.pointnet.predict import FUSED_TTA_ROTATIONS
+    from s23dr.pointnet.variants import FUSED_TTA_ROTATIONS
 
     spec = importlib.util.spec_from_file_location("tta_hss", Path(__file__).resolve().parents[1] / "benchmarks" / "tta_hss.py")
     bench = importlib.util.module_from_spec(spec)
@@ -261,11 +233,10 @@ def test_tta_benchmark_scores_what_predict_gives(synth_row):
 
 
 def test_every_route_config_round_trips_through_json():
-    """``config.from_dict`` rebuilds the nested optional configs (line ends, fusion, 3D lines) of every route."""
+    """``config.from_dict`` rebuilds the nested configs (the clusters', the optional fusion) of every route."""
     import json
 
     from s23dr.pointnet.config import from_dict, to_dict
-    from s23dr.pointnet.stage1 import Stage1Config
 
     for name, route in ROUTES.items():
-        assert from_dict(Stage1Config, json.loads(json.dumps(to_dict(route)))) == route, name
+        assert from_dict(Route, json.loads(json.dumps(to_dict(route)))) == route, name

@@ -1,18 +1,24 @@
-"""The architecture read from the imports: every module of ``s23dr`` and ``handcrafted_baseline``
-imports only its own floor and the floors below it, wherever the import sits (module level or
-inside a function). The floors, lowest first:
+"""The architecture read from the imports, at two granularities, wherever an import sits (module
+level or inside a function).
 
-0. the foundations: ``colors``, ``geometry``, ``depth`` (the depth-unit rule), ``bootstrap``;
+Modules: every module of ``s23dr`` and ``handcrafted_baseline`` imports only its own floor and the
+floors below it. The floors, lowest first:
+
+0. the foundations: ``colors``, ``geometry``, ``depth`` (the depth-unit rule), ``bootstrap``, the
+   entry contract (``entry``), the device and worker-pool rules (``device``, ``workers``);
 1. ``sample``: a canonical row -> ``Scene``;
 2. rows and scores: ``data`` (sources, members, readers, writer, inspect), ``metric`` /
    ``prism_union``, ``edge_metrics``, ``submission``;
 3. the generator, ``synth``;
-4. the methods: the registry, ``handcrafted_baseline``, the ``pointnet`` stages;
-5. running them: ``runner``, ``gpu_check``, ``passes`` (a method over many scenes);
-6. tools over runs: the threshold ``sweep``, ``viz``, the baseline's tuner, the nets' patch
-   generation and training;
-7. what chains them: the ``retrain`` recipe, ``submit``;
+4. the methods: the registry, ``handcrafted_baseline``, the ``pointnet`` inference;
+5. running them: ``run.runner``, ``run.passes`` (a method over many scenes), ``gpu_check``;
+6. tools over runs: the threshold ``run.sweep``, ``viz``, the baseline's tuner, ``training``
+   (patch generation, the nets' training, the recipe), ``research``;
+7. ``submit``;
 8. the scoring tool on top: ``evaluate``.
+
+Folders (the loose modules of ``s23dr/`` are the folder ``s23dr``): every arrow between two folders
+runs down ``FOLDER_FLOORS``, so the map drawn by folder has no circle and no arrow running back up.
 """
 from __future__ import annotations
 
@@ -22,18 +28,21 @@ from s23dr.submit.build import _imports
 
 ROOT = Path(__file__).resolve().parents[1]
 FLOORS: dict[str, int] = {
-    "s23dr": 0, "s23dr.colors": 0, "s23dr.geometry": 0, "s23dr.depth": 0, "s23dr.bootstrap": 0,
+    "s23dr": 0, "s23dr.arrays": 0, "s23dr.colors": 0, "s23dr.geometry": 0, "s23dr.depth": 0, "s23dr.bootstrap": 0,
+    "s23dr.entry": 0, "s23dr.device": 0, "s23dr.workers": 0, "s23dr.provenance": 0,
     "s23dr.sample": 1,
     "s23dr.data": 2, "s23dr.metric": 2, "s23dr.prism_union": 2, "s23dr.edge_metrics": 2, "s23dr.submission": 2,
     "s23dr.synth": 3,
     "s23dr.methods": 4, "handcrafted_baseline": 4, "s23dr.pointnet": 4,
-    "s23dr.runner": 5, "s23dr.gpu_check": 5, "s23dr.passes": 5,
-    "s23dr.sweep": 6, "s23dr.viz": 6, "handcrafted_baseline.tune": 6, "s23dr.pointnet.dataset_gen": 6,
-    "s23dr.pointnet.train": 6, "s23dr.pointnet.train_data": 6, "s23dr.pointnet.train_device": 6,
-    "s23dr.pointnet.train_step": 6, "s23dr.pointnet.train_plots": 6, "s23dr.pointnet.train_bench": 6,
-    "s23dr.pointnet.patch_store": 6, "s23dr.pointnet.losses": 6,
-    "s23dr.pointnet.retrain": 7, "s23dr.submit": 7,
+    "s23dr.run": 5, "s23dr.gpu_check": 5,
+    "s23dr.run.sweep": 6, "s23dr.viz": 6, "handcrafted_baseline.tune": 6, "s23dr.training": 6, "s23dr.research": 6,
+    "s23dr.submit": 7,
     "s23dr.evaluate": 8,
+}
+#: the folders, lowest first; an arrow between two folders runs from a higher floor to a lower one
+FOLDER_FLOORS: dict[str, int] = {
+    "s23dr": 0, "data": 1, "synth": 2, "viz": 2, "pointnet": 3, "handcrafted_baseline": 3, "run": 4,
+    "training": 5, "research": 5, "submit": 6, "evaluate": 6,
 }
 
 
@@ -68,6 +77,23 @@ def arrows() -> set[tuple[str, str]]:
     return out
 
 
+def folder(module: str) -> str:
+    """The folder of ``module``: ``handcrafted_baseline``, a package folder of ``s23dr``, or ``s23dr`` itself."""
+    parts = module.split(".")
+    if parts[0] == "handcrafted_baseline":
+        return parts[0]
+    return parts[1] if len(parts) > 1 and (ROOT / "s23dr" / parts[1]).is_dir() else "s23dr"
+
+
+def folder_arrows() -> dict[tuple[str, str], list[str]]:
+    """``(importer folder, imported folder)`` -> the module arrows behind it."""
+    out: dict[tuple[str, str], list[str]] = {}
+    for a, b in arrows():
+        if folder(a) != folder(b):
+            out.setdefault((folder(a), folder(b)), []).append(f"{a} -> {b}")
+    return out
+
+
 def test_every_module_has_a_floor():
     assert all(isinstance(floor(m), int) for m in modules())
 
@@ -77,10 +103,27 @@ def test_no_import_runs_up_a_floor():
     assert not up, "\n".join(up)
 
 
-def test_the_issue_20_arrows_are_gone():
-    """The two arrows that ran back up: the recipe's tuner lived in the scoring tool, and the
-    row-to-Scene module leaned on the data folder for the depth-unit rule."""
+def test_every_folder_has_a_floor():
+    assert {folder(m) for m in modules()} == set(FOLDER_FLOORS)
+
+
+def test_no_folder_arrow_runs_up_or_sideways():
+    """Strictly down: two folders on one floor import nothing of each other, so no circle can form."""
+    bad = sorted(f"{a} (floor {FOLDER_FLOORS[a]}) -> {b} (floor {FOLDER_FLOORS[b]}): {', '.join(sorted(why)[:3])}"
+                 for (a, b), why in folder_arrows().items() if FOLDER_FLOORS[b] >= FOLDER_FLOORS[a])
+    assert not bad, "\n".join(bad)
+
+
+def test_the_shipped_stage1_imports_no_research():
+    """A research source is reached by name only (``stage1.SOURCES``), when a route names it."""
+    assert not any(b == "research" for (a, b) in folder_arrows() if a != "research")
+
+
+def test_arrows_that_once_ran_back_up_are_gone():
+    """The recipe's tuner lived in the scoring tool; the row-to-Scene module leaned on the data folder
+    for the depth-unit rule; the runner and the sweep lived among the foundations."""
     a = arrows()
-    assert ("s23dr.pointnet.retrain", "s23dr.evaluate") not in a and ("s23dr.pointnet.retrain", "s23dr.sweep") in a
+    assert ("s23dr.training.retrain", "s23dr.evaluate") not in a and ("s23dr.training.retrain", "s23dr.run.sweep") in a
     assert not any(s == "s23dr.sample" and t.startswith("s23dr.data") for s, t in a)
     assert ("s23dr.sample", "s23dr.depth") in a and ("s23dr.data.members", "s23dr.depth") in a
+    assert not any(folder(s) == "s23dr" and folder(t) != "s23dr" for s, t in a)  # the foundations import no folder

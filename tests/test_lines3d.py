@@ -12,9 +12,9 @@ from rowfactory import tiny_row
 from s23dr.colors import GESTALT
 from s23dr.geometry import Camera, look_at
 from s23dr.pointnet.config import from_dict, to_dict
-from s23dr.pointnet.lines3d import (Lines3DConfig, _fit_inverse_depth, line_candidates, merge_segments,
+from s23dr.pointnet.stage1.lines3d import (Lines3DConfig, _fit_inverse_depth, line_candidates, merge_segments,
                                     scene_segments, view_strokes)
-from s23dr.pointnet.stage1 import ROUTES, run_stage1
+from s23dr.pointnet.stage1 import ROUTES, lines3d, run_stage1
 from s23dr.sample import Points, Scene, View
 
 W, H = 512, 384
@@ -78,11 +78,10 @@ def test_a_corner_without_dot_or_point_gets_a_candidate_from_the_lines():
     # the far ends of the eaves too, and nothing else
     truth = np.stack([CORNER] + [CORNER + 6.0 * a for a in ARMS])
     assert len(centres) == 3 and np.linalg.norm(centres[:, None] - truth[None], axis=2).min(axis=1).max() < 0.5
-    for name in ("fused-3d", "fused-lines3d"):
-        _, cands = run_stage1(scene, ROUTES[name])
-        assert np.linalg.norm(cands.centers - CORNER, axis=1).min() < 0.3, name
-        assert cands.class_votes.shape[1] == ROUTES[name].candidates.n_classes == 4
-        assert (cands.class_votes[:, -1] >= 1).all()  # votes in the line_end column
+    _, cands = run_stage1(scene, ROUTES["fused-3d"])
+    assert np.linalg.norm(cands.centers - CORNER, axis=1).min() < 0.3
+    assert cands.class_votes.shape[1] == ROUTES["fused-3d"].n_classes == 4
+    assert (cands.class_votes[:, -1] >= 1).all()  # votes in the line_end column
     _, colmap = run_stage1(scene, ROUTES["colmap"])  # the dot routes see nothing here
     assert len(colmap) == 0 or np.linalg.norm(colmap.centers - CORNER, axis=1).min() > 1.0
 
@@ -98,14 +97,11 @@ def test_routes_run_on_tiny_scenes():
     for variant in ("2025", "2026"):
         scene = Scene.from_row(tiny_row(variant, n_views=4, size=(160, 120), n_points=1500))
         _, base = run_stage1(scene, ROUTES["fused"])
-        for name in ("fused-3d", "fused-lines3d"):
-            s, cands = run_stage1(scene, ROUTES[name])
-            cap = ROUTES[name].candidates.lines3d.max_new
-            assert len(cands) >= len(base) and cands.class_votes.shape == (len(cands), 4)
-            assert len(cands.members) == 0 or cands.members.max() < len(s.points.xyz)
-            assert cands.sizes().sum() == len(cands.members) and len(cands.n_views) == len(cands)
-            _, plain = run_stage1(scene, ROUTES["fused-lines" if name == "fused-lines3d" else "fused"])
-            assert len(cands) - len(plain) <= cap
+        s, cands = run_stage1(scene, ROUTES["fused-3d"])
+        assert len(cands) >= len(base) and cands.class_votes.shape == (len(cands), 4)
+        assert len(cands.members) == 0 or cands.members.max() < len(s.points.xyz)
+        assert cands.sizes().sum() == len(cands.members) and len(cands.n_views) == len(cands)
+        assert len(cands) - len(base) <= lines3d.DEFAULT.max_new
 
 
 def test_config_round_trips():

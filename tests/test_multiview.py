@@ -115,8 +115,8 @@ def test_pipeline_and_training_data_triangulate_the_same_vertices(tmp_path):
     from dataclasses import replace
 
     from rowfactory import tiny_row
-    from s23dr.pointnet.config import get_preset
-    from s23dr.pointnet.dataset_gen import GenConfig, training_vertices
+    from s23dr.training.config import get_preset
+    from s23dr.training.dataset_gen import GenConfig, training_vertices
     from s23dr.pointnet.models import build_model
     from s23dr.pointnet.patches import SceneContext
     from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
@@ -136,9 +136,9 @@ def test_pipeline_and_training_data_triangulate_the_same_vertices(tmp_path):
     assert not np.allclose(s1.xyz, s0.xyz)  # the tiny scene's dots move some vertices
 
     cfg = GenConfig(n_points=64, vertex_weights=str(tmp_path / "v"), vertex_threshold=0.0, multiview=mv)
-    from s23dr.pointnet.candidates import find_candidates
+    from s23dr.pointnet.stage1 import find_candidates
 
-    verts = training_vertices(SceneContext(scene), find_candidates(scene, cfg.candidates), cfg,
+    verts = training_vertices(SceneContext(scene), find_candidates(scene, cfg.stage1), cfg,
                               np.random.default_rng(0))
     pipe = PointNetPipeline(replace(plain, multiview=mv))
     np.testing.assert_allclose(verts, pipe.assemble(pipe.score(scene), 0.0, 0.0).vertices, atol=1e-9)
@@ -153,7 +153,8 @@ def test_triangulated_vertices_win_the_merge_and_untriangulated_ones_need_more_c
     from dataclasses import replace
 
     from s23dr.methods import get_method
-    from s23dr.pointnet.predict import FUSED_MERGE, PipelineConfig, PointNetPipeline
+    from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
+    from s23dr.pointnet.variants import FUSED_MERGE
 
     xyz = np.array([[0.0, 0, 0], [0.7, 0, 0], [5.0, 0, 0]])
     prob = np.array([0.9, 0.6, 0.65])

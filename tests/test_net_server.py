@@ -12,7 +12,7 @@ import torch
 from s23dr.pointnet.forward import ChannelsLast, run_patches
 from s23dr.pointnet.net_server import NetClient, NetServer, ServerConfig
 from s23dr.pointnet.weights import load_model, stem
-from s23dr.runner import predict_rows
+from s23dr.run.runner import predict_rows
 
 torch.set_num_threads(1)
 

@@ -14,7 +14,7 @@ from s23dr.colors import GESTALT
 from s23dr.geometry import Camera
 from s23dr.pointnet.pairs import (PairConfig, collinear_redundant, _degree_cap, balanced_indices, gestalt_support,
                                   match_vertices, pair_labels, proposal_recall, propose_pairs)
-from s23dr.pointnet.candidates import find_candidates
+from s23dr.pointnet.stage1.clusters import find_candidates
 from s23dr.pointnet.patches import SceneContext
 from s23dr.sample import Points, Scene, View, Wireframe
 
@@ -101,8 +101,8 @@ SYNTH_PROPOSAL_FLOOR = 0.8
 
 def test_synthetic_proposal_recall(synth_row):
     pytest.importorskip("s23dr.synth.houses")
-    from s23dr.pointnet.candidates import RECOMMENDED, find_candidates
-    from s23dr.pointnet.dataset_gen import GenConfig, training_vertices
+    from s23dr.pointnet.stage1.clusters import RECOMMENDED, find_candidates
+    from s23dr.training.dataset_gen import GenConfig, training_vertices
 
     covered = matchable = n_props = n_all = 0
     for seed in range(3):
@@ -122,8 +122,8 @@ def test_synthetic_proposal_recall(synth_row):
 
 def test_dataset_gen_writes_loadable_shards(tmp_path):
     from s23dr.data import write_shards
-    from s23dr.pointnet.dataset_gen import GenConfig, generate
-    from s23dr.pointnet.train import load_shards
+    from s23dr.training.dataset_gen import GenConfig, generate
+    from s23dr.training.data import load_shards
 
     rows = [tiny_row("2025", n_views=4, size=(160, 120), n_points=800, seed=s, order_id=f"t{s}") for s in range(2)]
     write_shards(rows, tmp_path / "src", shard_size=1)
@@ -142,8 +142,8 @@ def test_dataset_gen_pipeline_vertices_and_gestalt_edges(tmp_path):
     """``--edge-vertices pipeline`` pairs up the VertexNet's merged vertices; gestalt edge patches feed a 10-channel EdgeNet."""
     from dataclasses import replace
 
-    from s23dr.pointnet.config import get_preset
-    from s23dr.pointnet.dataset_gen import GenConfig, scene_patches, training_vertices
+    from s23dr.training.config import get_preset
+    from s23dr.training.dataset_gen import GenConfig, scene_patches, training_vertices
     from s23dr.pointnet.models import build_model
     from s23dr.pointnet.patches import EdgePatchConfig
     from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
@@ -155,7 +155,7 @@ def test_dataset_gen_pipeline_vertices_and_gestalt_edges(tmp_path):
     cfg = GenConfig(n_points=64, edge_vertices="pipeline", vertex_weights=str(tmp_path / "v"), vertex_threshold=0.0,
                     edge_patch=EdgePatchConfig(features="xyz_rgb_gestalt"))
     ctx = SceneContext(scene)
-    cands = find_candidates(scene, cfg.candidates)
+    cands = find_candidates(scene, cfg.stage1.clusters)
     verts = training_vertices(ctx, cands, cfg, np.random.default_rng(0))
     pipe = PointNetPipeline(PipelineConfig(vertex_weights=str(tmp_path / "v"), use_edge_classifier=False, device="cpu"))
     expected = pipe.assemble(pipe.score(scene), 0.0, 0.0).vertices  # what inference pairs up at threshold 0
@@ -175,7 +175,7 @@ def test_dataset_gen_pipeline_vertices_and_gestalt_edges(tmp_path):
 
 def test_pipeline_end_to_end(tmp_path):
     from s23dr.methods import get_method
-    from s23dr.pointnet.config import get_preset
+    from s23dr.training.config import get_preset
     from s23dr.pointnet.models import build_model
     from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
     from s23dr.pointnet.weights import save_model
@@ -208,7 +208,7 @@ def test_pipeline_end_to_end(tmp_path):
 def test_sparse_scene_fallback(tmp_path):
     """Fewer than ``fallback_min_edges`` kept edges: the fallback method's wireframe, once per scored scene."""
     from s23dr.methods import get_method
-    from s23dr.pointnet.config import get_preset
+    from s23dr.training.config import get_preset
     from s23dr.pointnet.models import build_model
     from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline
     from s23dr.pointnet.weights import save_model
@@ -255,7 +255,7 @@ def test_merge_vertices_greedy():
 
 def test_test_time_rotations_make_vertexnet_equivariant(tmp_path):
     """Averaged over 4 turns about +z, the offsets turn with the patch and the logits stay put."""
-    from s23dr.pointnet.config import get_preset
+    from s23dr.training.config import get_preset
     from s23dr.pointnet.models import build_model
     from s23dr.pointnet.patches import Patches
     from s23dr.pointnet.predict import PipelineConfig, PointNetPipeline

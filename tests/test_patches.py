@@ -9,7 +9,7 @@ import pytest
 
 from rowfactory import tiny_row
 from s23dr.geometry import Camera, rotation_about
-from s23dr.pointnet.candidates import find_candidates
+from s23dr.pointnet.stage1.clusters import find_candidates
 from s23dr.pointnet.patches import (GESTALT_NAMES, GESTALT_RGB, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches,
                                     up_rotation, vertex_class_of_gt, vertex_patches, vertex_targets, yaw_rotations)
 from s23dr.sample import Points, Scene, Wireframe

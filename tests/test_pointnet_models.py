@@ -9,10 +9,11 @@ import pytest
 import torch
 from torch import nn
 
-from s23dr.pointnet.config import CONFIGS, EdgeNetConfig, Preset, VertexNetConfig, from_dict, to_dict
-from s23dr.pointnet.losses import edge_loss, vertex_loss
+from s23dr.pointnet.config import EdgeNetConfig, VertexNetConfig, from_dict, to_dict
+from s23dr.training.config import CONFIGS, Preset
+from s23dr.training.losses import edge_loss, vertex_loss
 from s23dr.pointnet.models import EdgeNet, VertexNet, VertexOutput, pad_points
-from s23dr.pointnet.train import PatchDataset, synthetic_patches
+from s23dr.training.data import PatchDataset, synthetic_patches
 from s23dr.pointnet.weights import load_header, load_model, save_model
 
 torch.set_num_threads(1)  # tiny nets: one thread beats two on a shared machine

@@ -1,4 +1,4 @@
-"""``python -m s23dr.pointnet.retrain`` end to end on a tiny synthetic source (the CI smoke test), its
+"""``python -m s23dr.training.retrain`` end to end on a tiny synthetic source (the CI smoke test), its
 output folder run by ``script.py --weights``, skipping and redoing steps, the input split across
 processes, and the whole recipe under ``torchrun`` with two gloo processes."""
 from __future__ import annotations
@@ -15,8 +15,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from s23dr.pointnet import retrain
-from s23dr.pointnet.dataset_gen import input_shards, part_of
+from s23dr.training import retrain
+from s23dr.training.recipe import DEFAULT_RECIPE, RECIPES, Recipe
+from s23dr.training.dataset_gen import input_shards, part_of
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,11 +53,11 @@ def smoke_run(source, tmp_path_factory) -> tuple[Path, float]:
     out = tmp_path_factory.mktemp("run") / "smoke"
     t0 = time.monotonic()
     handler = _Grab()
-    logging.getLogger("s23dr.pointnet.retrain").addHandler(handler)
+    logging.getLogger("s23dr.training.retrain").addHandler(handler)
     try:
         assert retrain.main(smoke_args(source, out)) == 0
     finally:
-        logging.getLogger("s23dr.pointnet.retrain").removeHandler(handler)
+        logging.getLogger("s23dr.training.retrain").removeHandler(handler)
     assert any("the VertexNet keeps no vertex at 0.50" in m and "every candidate instead" in m for m in handler.lines)
     return out, time.monotonic() - t0
 
@@ -85,7 +86,7 @@ def test_retrain_makes_an_entry_folder(smoke_run):
     assert [(s["role"], s["split"], s["samples"]) for s in rec["sources"]] == [
         ("train", "train", TRAIN_SCENES), ("tune", "validation", TUNE_SCENES)]
     assert list(rec["steps"]) == list(retrain.STEP_NAMES) and all(s["seconds"] >= 0 for s in rec["steps"].values())
-    shipped_edge = dataclasses.asdict(retrain.RECIPES["colmap"].edge_patches)
+    shipped_edge = dataclasses.asdict(RECIPES["colmap"].edge_patches)
     assert rec["settings"]["recipe"]["edge_patches"] == shipped_edge
     assert rec["steps"]["edge_patches"]["headline"]["vertex_threshold_used"] == 0.0  # the fallback, recorded
     assert rec["settings"]["recipe"]["vertex_train"]["epochs"] == 1 and rec["preset"]["vertex"]["n_points"] == 128
@@ -94,40 +95,21 @@ def test_retrain_makes_an_entry_folder(smoke_run):
     assert seconds < 180, f"the smoke run took {seconds:.0f} s"
 
 
-def test_the_vote_step_is_empty_for_a_route_without_votes(smoke_run):
-    out, _ = smoke_run
-    assert json.loads((out / "steps" / "vote.json").read_text())["headline"] == {"votes": False}
-    assert not (out / "vote").exists() and not (out / "weights" / "vote").exists()
-
-
-def test_a_voting_route_trains_its_vote_net_first_and_ships_it(source, tmp_path, capsys):
-    """``--recipe fused-3d-vote``: the vote net is trained on the training rows (epoch chosen on the tune rows), the
-    patch steps draw their vote candidates with it, the package step puts it where the entry's route finds it, the
-    folder runs as the entry and ``submit build`` carries the net."""
-    from s23dr.methods import weights_folder
-    from s23dr.pointnet.stage1 import ROUTES
-    from s23dr.pointnet.vote.config import DEFAULT_WEIGHTS as VOTE_WEIGHTS
-    from s23dr.pointnet.vote.infer import weights_stem
+def test_a_voting_route_ships_the_vote_net_it_used(source, tmp_path, capsys):
+    """``--recipe fused-3d-vote``: the patch steps draw their vote candidates with the research vote net, the package
+    step puts it where the entry's route finds it, the folder runs as the entry and ``submit build`` carries the net."""
+    from s23dr.entry import VOTE_NET, net_stem, weights_folder
+    from s23dr.research.vote.infer import weights_stem
     from s23dr.submit.build import build
 
     out = tmp_path / "vote_run"
     assert retrain.main(smoke_args(source, out, "fused-3d-vote")) == 0
-    head = json.loads((out / "steps" / "vote.json").read_text())["headline"]
-    assert head["votes"] and (head["train_scenes"], head["tune_scenes"]) == (TRAIN_SCENES, TUNE_SCENES)
-    assert head["best_epoch"] == 1 and head["val_loss"] > 0  # --epochs 1 reaches the vote net too
     w = out / "weights"
     for suffix in (".safetensors", ".json"):
-        assert (w / VOTE_WEIGHTS).with_suffix(suffix).read_bytes() == (out / "vote" / "vote_net").with_suffix(
-            suffix).read_bytes()
+        assert (w / VOTE_NET).with_suffix(suffix).read_bytes() == net_stem(VOTE_NET).with_suffix(suffix).read_bytes()
     assert json.loads((w / "entry.json").read_text())["stage1"] == "fused-3d-vote"
-    settings = retrain.settings_from(retrain.RECIPES["fused-3d-vote"], retrain.Sources(str(source), "train", None,
-                                                                                        "validation"))
-    run = retrain.Run(settings, out)
-    vote = retrain._gen_config(run, "vertex").candidates.vote
-    assert vote is not None and Path(vote.weights) == out / "vote" / "vote_net"  # this run's net, not weights/vote
-    assert ROUTES["fused-3d-vote"].candidates.vote.weights == VOTE_WEIGHTS
     with weights_folder(w):  # the entry's route resolves its relative weights in the entry's folder
-        assert weights_stem(VOTE_WEIGHTS).resolve() == (w / VOTE_WEIGHTS).resolve()
+        assert weights_stem(VOTE_NET).resolve() == (w / VOTE_NET).resolve()
 
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
@@ -140,14 +122,15 @@ def test_a_voting_route_trains_its_vote_net_first_and_ships_it(source, tmp_path,
     assert table[1].split()[:2] == ["pointnet-fused-tuned", "2"], table
     built = build(tmp_path / "repo", w)
     assert {"vote/vote_net.safetensors", "vote/vote_net.json"} <= set(built.weights)
-    assert (tmp_path / "repo" / "weights" / VOTE_WEIGHTS).with_suffix(".safetensors").is_file()
+    assert (tmp_path / "repo" / "weights" / VOTE_NET).with_suffix(".safetensors").is_file()
 
 
 def test_the_folder_runs_as_the_entry(smoke_run, source, tmp_path, capsys):
     """``script.py --weights DIR`` predicts with DIR's nets and thresholds, and leaves the default alone."""
     from safetensors.torch import load_file
 
-    from s23dr.methods import DEFAULT_WEIGHTS, get_method, weights_dir, weights_folder
+    from s23dr.entry import DEFAULT_WEIGHTS, weights_dir, weights_folder
+    from s23dr.methods import get_method
 
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
@@ -173,12 +156,15 @@ def test_the_folder_runs_as_the_entry(smoke_run, source, tmp_path, capsys):
 def test_a_second_run_skips_every_step(smoke_run, source, caplog):
     out, _ = smoke_run
     markers = {p.name: p.read_text() for p in (out / "steps").iterdir()}
-    with caplog.at_level(logging.INFO, logger="s23dr.pointnet.retrain"):
+    weights = {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in (out / "weights").iterdir()}
+    with caplog.at_level(logging.INFO, logger="s23dr.training.retrain"):
         t0 = time.monotonic()
         retrain.main(smoke_args(source, out))
     skipped = [r.getMessage() for r in caplog.records if r.getMessage().endswith("skipped")]
     assert len(skipped) == len(retrain.STEP_NAMES), skipped
     assert {p.name: p.read_text() for p in (out / "steps").iterdir()} == markers
+    # nothing to do: weights/ byte- and time-identical (recipe.json keeps the provenance of the run that made it)
+    assert {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in (out / "weights").iterdir()} == weights
     assert time.monotonic() - t0 < 30
 
 
@@ -208,7 +194,7 @@ def test_w_offset_reaches_the_vertex_net_and_its_record(smoke_run, source, tmp_p
     assert "w_offset" not in marker["inputs"]["vertex_train"]  # unset: the markers of runs made before the setting
     with pytest.raises(SystemExit, match="--from vertex_train"):
         retrain.main(smoke_args(source, smoke_run[0]) + ["--w-offset", "5"])
-    settings = retrain.settings_from(retrain.RECIPES["colmap"], retrain.Sources(
+    settings = retrain.settings_from(RECIPES["colmap"], retrain.Sources(
         str(source), "train", None, "validation"), "cpu", epochs=1, batch_size=16, w_offset=5.0)
     assert settings.recipe.vertex_train.w_offset == 5.0 and settings.recipe.edge_train.w_offset is None
     out = tmp_path / "run"
@@ -221,16 +207,16 @@ def test_w_offset_reaches_the_vertex_net_and_its_record(smoke_run, source, tmp_p
 def test_entry_merge_reaches_the_edge_patches_pipeline(smoke_run, source):
     """``--entry-merge`` is the edge patches' setting: off, the markers of earlier runs still match; on, an old run
     asks for ``--from edge_patches``, and the patches' pipeline merges as the fused entry does."""
-    from s23dr.pointnet.dataset_gen import _pipeline
-    from s23dr.pointnet.predict import FUSED_MERGE
+    from s23dr.training.dataset_gen import _pipeline
+    from s23dr.pointnet.variants import FUSED_MERGE
 
     marker = json.loads((smoke_run[0] / "steps" / "edge_patches.json").read_text())
     assert "entry_merge" not in marker["inputs"]["edge_patches"]
     with pytest.raises(SystemExit, match="--from edge_patches"):
         retrain.main(smoke_args(source, smoke_run[0]) + ["--entry-merge"])
     sources = retrain.Sources(str(source), "train", None, "validation")
-    paper = retrain.settings_from(retrain.RECIPES["colmap"], sources, "cpu", epochs=1)
-    entry = retrain.settings_from(retrain.RECIPES["colmap"], sources, "cpu", epochs=1, entry_merge=True)
+    paper = retrain.settings_from(RECIPES["colmap"], sources, "cpu", epochs=1)
+    entry = retrain.settings_from(RECIPES["colmap"], sources, "cpu", epochs=1, entry_merge=True)
     assert entry.recipe.edge_patches.entry_merge and entry.recipe.vertex_train == paper.recipe.vertex_train
     cfg = retrain._gen_config(retrain.Run(entry, smoke_run[0], progress=False), "edge")
     assert {k: getattr(cfg, k) for k in FUSED_MERGE} == FUSED_MERGE
@@ -245,12 +231,14 @@ def test_the_shipped_weights_are_the_default_recipes_output():
     README's retrain command (no flags but the sources) makes the shipped entry again, and a changed recipe
     without a retrain of ``weights/`` fails here."""
     rec = json.loads((ROOT / "weights" / "recipe.json").read_text())
-    assert rec["recipe"] == retrain.DEFAULT_RECIPE
-    want = json.loads(json.dumps(dataclasses.asdict(retrain.RECIPES[retrain.DEFAULT_RECIPE])))
+    assert rec["recipe"] == DEFAULT_RECIPE
+    want = json.loads(json.dumps(dataclasses.asdict(RECIPES[DEFAULT_RECIPE])))
     if not want["edge_patches"]["entry_merge"]:  # off: as before the setting, which the shipped record predates
         del want["edge_patches"]["entry_merge"]
-    assert rec["settings"]["recipe"] == want
-    assert rec["settings"]["recipe"]["vertex_train"]["w_offset"] == 5.0  # the 5x offset loss (RESULTS section 9)
+    made = dict(rec["settings"]["recipe"])
+    made.pop("vote")  # the vote net's training, a step the recipe had then, empty for this route (docs/HISTORY.md)
+    assert made == want
+    assert made["vertex_train"]["w_offset"] == 5.0  # the 5x offset loss
 
 
 def test_interrupted_training_resumes_from_its_checkpoint(smoke_run, source, tmp_path):
@@ -258,7 +246,7 @@ def test_interrupted_training_resumes_from_its_checkpoint(smoke_run, source, tmp
     out = smoke_run[0]
     (out / "steps" / "vertex_train.json").unlink()
     last = (out / "vertex" / "checkpoints" / "last.safetensors").stat().st_mtime_ns
-    settings = retrain.settings_from(retrain.RECIPES["colmap"], retrain.Sources(
+    settings = retrain.settings_from(RECIPES["colmap"], retrain.Sources(
         str(source), "train", None, "validation"), "cpu", epochs=1, batch_size=16)
     run = retrain.Run(settings, out, progress=False)
     assert retrain.step_vertex_train(run)["epochs"] == 1
@@ -288,8 +276,8 @@ def test_input_shards_split_across_processes_without_overlap(source, monkeypatch
 def test_tuning_on_the_training_rows_is_refused():
     for split, tune_split in (("train", None), (None, "validation"), ("val", "validation")):
         with pytest.raises(ValueError, match="tuned on the training rows"):
-            retrain.settings_from(retrain.Recipe(), retrain.Sources("data", split, None, tune_split))
-    retrain.settings_from(retrain.Recipe(), retrain.Sources("data", "train", "other", None))
+            retrain.settings_from(Recipe(), retrain.Sources("data", split, None, tune_split))
+    retrain.settings_from(Recipe(), retrain.Sources("data", "train", "other", None))
 
 
 def test_torchrun_two_gloo_processes_run_the_whole_recipe(smoke_run, source, tmp_path):
@@ -299,7 +287,7 @@ def test_torchrun_two_gloo_processes_run_the_whole_recipe(smoke_run, source, tmp
 
     out = tmp_path / "ddp"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "s23dr.pointnet.retrain", *smoke_args(source, out, recipe="smoke"), "--device", "cpu"]
+    cmd = [sys.executable, "-m", "s23dr.training.retrain", *smoke_args(source, out, recipe="smoke"), "--device", "cpu"]
     launch = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "--no-python",
               *cmd]
     res = subprocess.run(launch, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
@@ -317,23 +305,23 @@ def test_torchrun_two_gloo_processes_run_the_whole_recipe(smoke_run, source, tmp
 
 
 def test_evaluate_reads_the_weights_folder(smoke_run, source, tmp_path):
-    from s23dr import evaluate
-    from s23dr.methods import DEFAULT_WEIGHTS, weights_dir
+    from s23dr.evaluate import cli
+    from s23dr.entry import DEFAULT_WEIGHTS, weights_dir
 
     w = smoke_run[0] / "weights"
     out = tmp_path / "eval.json"
-    assert evaluate.main(["--data", str(source / "validation"), "--methods", "pointnet-tuned", "--weights", str(w),
+    assert cli.main(["--data", str(source / "validation"), "--methods", "pointnet-tuned", "--weights", str(w),
                           "--limit", "1", "--workers", "1", "--json", str(out)]) == 0
     (record,) = json.loads(out.read_text())["records"]
     assert record["method"] == "pointnet-tuned" and not record["failed"] and weights_dir() == DEFAULT_WEIGHTS
     with pytest.raises(SystemExit):
-        evaluate.main(["--data", str(source / "validation"), "--weights", str(tmp_path / "none")])
+        cli.main(["--data", str(source / "validation"), "--weights", str(tmp_path / "none")])
 
 
 def test_bare_weight_names_resolve_in_the_chosen_folder(tmp_path, monkeypatch):
     from handcrafted_baseline.methods import baseline_tuned
-    from s23dr.methods import DEFAULT_WEIGHTS, weights_dir, weights_folder
-    from s23dr.pointnet.predict import load_thresholds
+    from s23dr.entry import DEFAULT_WEIGHTS, weights_dir, weights_folder
+    from s23dr.pointnet.variants import load_thresholds
     from s23dr.pointnet.weights import stem
 
     monkeypatch.chdir(tmp_path)  # bare names look in the working folder first

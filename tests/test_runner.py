@@ -10,7 +10,7 @@ import pytest
 
 import standin_methods  # noqa: F401  (registers the stand-in methods)
 from rowfactory import corrupt_zip, tiny_row
-from s23dr.runner import EMPTY, predict_rows
+from s23dr.run.runner import EMPTY, predict_rows
 
 
 @functools.lru_cache(maxsize=None)
@@ -39,7 +39,7 @@ def collect(data, method, **kw):
 @pytest.mark.parametrize("workers", [1, 2])
 def test_one_result_per_row_in_order_and_a_corrupt_row_is_empty(workers, caplog):
     data = rows(5, corrupt=(1,))
-    with caplog.at_level(logging.WARNING, logger="s23dr.runner"):
+    with caplog.at_level(logging.WARNING, logger="s23dr.run.runner"):
         results, summary = collect(data, "standin-gt", workers=workers, fallback=None)
     assert [r.order_id for r in results] == [r["order_id"] for r in data]
     assert [r.index for r in results] == list(range(5))
@@ -148,25 +148,25 @@ def test_workers_are_spawned_where_cuda_may_be_used(monkeypatch):
     """A forked child cannot use its parent's CUDA context: spawn when a GPU is visible or in use."""
     import torch
 
-    from s23dr import runner
+    from s23dr.run import runner, workers
 
     monkeypatch.delenv("S23DR_DEVICE", raising=False)
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)
     # fork, named: never the platform's forkserver (Python 3.14), whose socket the leaderboard refuses
-    assert runner.default_start_method() == "fork"
+    assert workers.start_method() == "fork"
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    assert runner.default_start_method() == "spawn"
+    assert workers.start_method() == "spawn"
     monkeypatch.setenv("S23DR_DEVICE", "cpu")  # script.py --device cpu, or the GPU check failed
-    assert runner.default_start_method() == "fork" and not runner._cuda_available()
+    assert workers.start_method() == "fork" and not runner._cuda_available()
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: True)
-    assert runner.default_start_method() == "spawn"
+    assert workers.start_method() == "spawn"
 
 
 def test_spawned_workers_give_the_forked_results():
     """The CUDA-safe start method runs the same tasks (the workers import the methods themselves)."""
-    from s23dr.runner import predict_rows
+    from s23dr.run.runner import predict_rows
 
     rows = [tiny_row("2025", seed=60 + i) for i in range(3)]
     got = {}

@@ -19,8 +19,9 @@ REPO = Path(__file__).resolve().parents[1]
 #: the method the shipped weights/entry.json names: what the lean repo runs
 SHIPPED = json.loads((REPO / "weights" / "entry.json").read_text())["method"]
 SIZE = (256, 192)
-DEV_ONLY_FILES = ("s23dr/synth/__init__.py", "s23dr/evaluate/__init__.py", "s23dr/sweep.py", "s23dr/viz.py", "s23dr/pointnet/train.py",
-                  "s23dr/pointnet/retrain.py", "s23dr/pointnet/dataset_gen.py", "handcrafted_baseline/tune.py",
+DEV_ONLY_FILES = ("s23dr/synth/__init__.py", "s23dr/evaluate/__init__.py", "s23dr/run/sweep.py", "s23dr/viz/__init__.py",
+                  "s23dr/training/train.py", "s23dr/training/retrain.py", "s23dr/training/dataset_gen.py",
+                  "s23dr/research/__init__.py", "s23dr/research/vote/infer.py", "handcrafted_baseline/tune.py",
                   "s23dr/submit/__init__.py")
 
 
@@ -51,7 +52,8 @@ def test_build_writes_a_lean_repo(lean):
     files = {p.relative_to(lean).as_posix() for p in lean.rglob("*") if p.is_file()}
     assert {"script.py", "requirements.txt", "README.md", ".gitattributes", "weights/recipe.json",
             "weights/entry.json", "weights/vertex_net.safetensors", "weights/edge_net.safetensors",
-            "s23dr/bootstrap.py", "s23dr/runner.py", "s23dr/pointnet/predict.py",
+            "s23dr/bootstrap.py", "s23dr/run/runner.py", "s23dr/pointnet/predict.py", "s23dr/pointnet/variants.py",
+            "s23dr/pointnet/stage1/lines3d.py", "s23dr/entry.py",
             "handcrafted_baseline/methods.py"} <= files
     assert not any(f.startswith(("tests/", "benchmarks/", "docs/")) for f in files)
     assert not set(DEV_ONLY_FILES) & files

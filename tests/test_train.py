@@ -11,9 +11,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from s23dr.pointnet.config import AugmentConfig
-from s23dr.pointnet.train import (PatchDataset, augment_batch, load_shards, sample_points, split_tail,
-                                  synthetic_patches, train, write_shards)
+from s23dr.training.config import AugmentConfig
+from s23dr.training.data import (PatchDataset, augment_batch, load_shards, sample_points, split_tail,
+                                 synthetic_patches, write_shards)
+from s23dr.training.train import train
 from s23dr.pointnet.weights import load_header, load_model
 
 torch.set_num_threads(1)
@@ -122,7 +123,7 @@ def test_train_checkpoints_and_resume(vertex_shards, tmp_path):
 
 
 def test_cli_edge_with_val_folder_and_augment(tmp_path):
-    from s23dr.pointnet.train import main
+    from s23dr.training.train import main
 
     write_shards(synthetic_patches("edge", 96, 64, seed=1), tmp_path / "train")
     write_shards(synthetic_patches("edge", 32, 64, seed=2), tmp_path / "val")
@@ -138,7 +139,7 @@ def test_ddp_two_processes_gloo(vertex_shards, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "s23dr.pointnet.train", "vertex", "--data", str(vertex_shards), "--config", "tiny",
+           "-m", "s23dr.training.train", "vertex", "--data", str(vertex_shards), "--config", "tiny",
            "--out", str(out), "--epochs", "1", "--device", "cpu", "--threads", "1"]
     res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=180)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -150,7 +151,7 @@ def test_ddp_two_processes_gloo(vertex_shards, tmp_path):
 
 
 def test_cli_vertex_source_flag_patches_need_and_take_the_flag(tmp_path):
-    from s23dr.pointnet.train import main
+    from s23dr.training.train import main
 
     data = synthetic_patches("vertex", 64, 64, seed=3)
     data["points"] = torch.cat([data["points"], torch.ones_like(data["points"][..., :1])], dim=-1)  # + the flag

@@ -7,10 +7,12 @@ import pickle
 import pytest
 import torch
 
-from s23dr.pointnet import train as train_mod
-from s23dr.pointnet.patch_store import open_store
-from s23dr.pointnet.train import (AmpPolicy, PatchDataset, amp_policy, load_shards, open_shards, synthetic_patches,
-                                  train, worker_start_method, write_shards)
+from s23dr.training import train as train_mod
+from s23dr.training.patch_store import open_store
+from s23dr.training.data import PatchDataset, load_shards, open_shards, synthetic_patches, write_shards
+from s23dr.training.distributed import AmpPolicy, amp_policy
+from s23dr.training.train import train
+from s23dr.workers import start_method
 
 torch.set_num_threads(1)
 
@@ -34,15 +36,14 @@ def test_no_amp_and_default_start_method_on_the_cpu(monkeypatch):
     monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: pytest.fail("asked a GPU"))
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)
     assert amp_policy("cpu") == AmpPolicy("cpu") and not amp_policy("cpu").grad_scaler().is_enabled()
-    assert worker_start_method("cpu") is None
+    assert start_method(cuda=False) == "fork"  # Linux: the workers inherit the imported modules
 
 
 def test_workers_are_spawned_once_cuda_is_in_use(monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)
-    assert worker_start_method("cuda") == "spawn"
-    assert worker_start_method(torch.device("cuda", 1)) == "spawn"
+    assert start_method(cuda=True) == "spawn"
     monkeypatch.setattr(torch.cuda, "is_initialized", lambda: True)  # CUDA up in this process: never fork it
-    assert worker_start_method("cpu") == "spawn"
+    assert start_method(cuda=False) == "spawn"
 
 
 def test_training_steps_through_the_grad_scaler(tmp_path, monkeypatch):

@@ -11,6 +11,7 @@ from PIL import Image
 
 from rowfactory import tiny_row
 from s23dr import data, viz
+from s23dr.viz import cli as viz_cli
 from s23dr.sample import Scene, Wireframe
 
 
@@ -32,7 +33,7 @@ def _png_ok(path) -> tuple[int, int]:
 @pytest.mark.parametrize("index", [0, 1])
 def test_sheet_command(shards, tmp_path, index):
     out = tmp_path / "sheet.png"
-    viz.main(["sheet", "--data", str(shards), "--index", str(index), "--out", str(out)])
+    viz_cli.main(["sheet", "--data", str(shards), "--index", str(index), "--out", str(out)])
     w, h = _png_ok(out)
     assert abs((h / w) / (3 * 48 / (3 * 64)) - 1) < 0.25  # 3 views (rows) x 3 columns of 64x48
 
@@ -45,7 +46,7 @@ def test_scene3d_command_with_prediction(shards, tmp_path, index):
     pred.write_text(json.dumps([{"order_id": scene.order_id, **wf.to_row()}]))
     for kind in ("scene3d", "wireframes"):
         out = tmp_path / f"{kind}.png"
-        viz.main([kind, "--data", str(shards), "--index", str(index), "--out", str(out), "--pred", str(pred)])
+        viz_cli.main([kind, "--data", str(shards), "--index", str(index), "--out", str(out), "--pred", str(pred)])
         _png_ok(out)
 
 
@@ -83,9 +84,9 @@ def test_split_picks_the_rows_of_one_split(tmp_path):
     data.write_shards([tiny_row("2025", seed=5)], root / "train")
     data.write_shards([tiny_row("2026", seed=6)], root / "validation")
     with pytest.raises(SystemExit, match=r"several splits \(train, validation\)"):
-        viz.main(["sheet", "--data", str(root), "--out", str(tmp_path / "x.png")])
+        viz_cli.main(["sheet", "--data", str(root), "--out", str(tmp_path / "x.png")])
     out = tmp_path / "val.png"
-    viz.main(["sheet", "--data", str(root), "--split", "val", "--index", "0", "--out", str(out)])
+    viz_cli.main(["sheet", "--data", str(root), "--split", "val", "--index", "0", "--out", str(out)])
     _png_ok(out)
     with pytest.raises(SystemExit, match="has no row 1"):  # validation holds one row
-        viz.main(["sheet", "--data", str(root), "--split", "validation", "--index", "1", "--out", str(out)])
+        viz_cli.main(["sheet", "--data", str(root), "--split", "validation", "--index", "1", "--out", str(out)])

@@ -12,14 +12,15 @@ import torch
 from rowfactory import tiny_row
 from s23dr.colors import ADE, GESTALT
 from s23dr.geometry import Camera, look_at
-from s23dr.pointnet.candidates import find_candidates
+from s23dr.pointnet.stage1.candidates import concat_candidates
 from s23dr.pointnet.stage1 import ROUTES, run_stage1
-from s23dr.pointnet.vote import VoteConfig, VoteNetConfig, VoteTrainConfig
-from s23dr.pointnet.vote.cluster import cluster_votes
-from s23dr.pointnet.vote.features import K_FAR, K_NEAR, N_CHANNELS, net_inputs, neighbours, point_features, voxel_pick
-from s23dr.pointnet.vote.infer import load_vote_net, predict_points, save_vote_net, vote_candidates
-from s23dr.pointnet.vote.model import VoteNet
-from s23dr.pointnet.vote.train import cache_scene, scene_loss, scene_targets
+from s23dr.research.vote import source
+from s23dr.research.vote.config import VoteConfig, VoteNetConfig, VoteTrainConfig
+from s23dr.research.vote.cluster import cluster_votes
+from s23dr.research.vote.features import K_FAR, K_NEAR, N_CHANNELS, net_inputs, neighbours, point_features, voxel_pick
+from s23dr.research.vote.infer import load_vote_net, predict_points, save_vote_net, vote_candidates
+from s23dr.research.vote.model import VoteNet
+from s23dr.research.vote.train import cache_scene, scene_loss, scene_targets
 from s23dr.pointnet.patches import SceneContext
 from s23dr.sample import Points, Scene, View
 
@@ -141,30 +142,29 @@ def test_vote_candidates_come_back_in_the_world_frame(tmp_path, variant, up):
     assert len(vote_candidates(scene, centre[None] - 5.0 * up, cfg)[0]) == 1
 
 
-def test_find_candidates_appends_the_vote_candidates_last(tmp_path):
+def test_the_vote_source_adds_its_candidates_away_from_the_others(tmp_path):
     scene = tiny_scene()
     stem = _up_voter(tmp_path / "up", 2.5)
-    base_cfg = ROUTES["fused-lines"].candidates
-    s, base = run_stage1(scene, ROUTES["fused-lines"])
-    from dataclasses import replace
-
-    cands = find_candidates(s, replace(base_cfg, vote=VoteConfig(weights=str(stem), min_score=0.5, max_new=7)))
+    route = ROUTES["fused-3d"]
+    s, base = run_stage1(scene, route)
+    new = source.candidates(s, base, route.n_classes, VoteConfig(weights=str(stem), min_score=0.5, max_new=7))
+    cands = concat_candidates(base, new)
     assert 0 < len(cands) - len(base) <= 7
     np.testing.assert_array_equal(cands.centers[: len(base)], base.centers)
-    assert cands.class_votes.shape == (len(cands), base_cfg.n_classes)
+    assert cands.class_votes.shape == (len(cands), route.n_classes)
     assert (cands.class_votes[len(base):] == 0).all() and not cands.from_depth[len(base):].any()
     d = np.linalg.norm(cands.centers[len(base):, None] - base.centers[None], axis=2).min(axis=1)
     assert (d > VoteConfig().clearance).all()  # clearance
 
 
 def test_the_vote_routes_run_on_the_shipped_net_and_only_add_candidates():
-    assert all(r.candidates.vote is None for n, r in ROUTES.items() if not n.endswith("-vote"))
-    assert load_vote_net(VoteConfig().weights).conf.in_channels == N_CHANNELS
+    assert all(("vote" in r.extra) == n.endswith("-vote") for n, r in ROUTES.items())
+    assert load_vote_net(VoteConfig().weights).conf.in_channels == N_CHANNELS  # weights/research/vote
     scene = tiny_scene("2026")
-    for base in ("fused", "fused-lines", "fused-3d"):
+    for base in ("fused", "fused-3d"):
         _, plain = run_stage1(scene, ROUTES[base])
         _, voted = run_stage1(scene, ROUTES[f"{base}-vote"])
-        assert len(voted) - len(plain) <= ROUTES[f"{base}-vote"].candidates.vote.max_new
+        assert len(voted) - len(plain) <= VoteConfig().max_new
         np.testing.assert_array_equal(voted.centers[: len(plain)], plain.centers)
 
 

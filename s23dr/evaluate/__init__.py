@@ -11,7 +11,7 @@
     python -m s23dr.evaluate --data SRC --methods M --num-shards K --shard-index I --json part-I.json
     python -m s23dr.evaluate --merge part-*.json [--json all.json]     # one table from the K parts
 
-Every method runs through ``s23dr.runner`` (parallel, one result per row, failures scored
+Every method runs through ``s23dr.run.runner`` (parallel, one result per row, failures scored
 as the empty solution). ``--submission FILE`` scores an existing submission against the GT
 of the data, matching by ``order_id``; rows missing from it score 0 and are counted.
 
@@ -42,56 +42,13 @@ F1, IoU, edge precision/recall per threshold) go to ``--figures`` as
 
 The package, one module a concern: ``records`` (records, submissions, summaries and the
 table), ``ablation`` (Table I), ``figures`` (histograms, scene drawings), ``cli`` (this
-command); the threshold sweeps are their own room, ``s23dr.sweep``, which the retrain recipe's
-tune step uses too. Its names are all importable from ``s23dr.evaluate``.
+command); the threshold sweeps are their own room, ``s23dr.run.sweep``, which the retrain recipe's
+tune step uses too.
 
-For other tools, ``evaluate_methods(rows, methods, ...)`` returns
+For other tools, ``records.evaluate_methods(rows, methods, ...)`` returns
 ``{"records": [...], "summary": {method: {...}}}``. A record is one scene of one method:
 ``method, order_id, index, hss, f1, iou, seconds, used, reason, failed``, the edge counts
 ``edge_tp, edge_n_pred, edge_n_gt, edge_precision, edge_recall`` (with GT) plus the extra
 numbers the method set in ``last_metrics``; ``hss``/``f1``/``iou`` are None without GT.
 ``summarize(records)`` and ``format_table(summary)`` turn any list of records into the table.
 """
-from __future__ import annotations
-
-from ..edge_metrics import EDGE_FIELDS, edge_fields
-from ..passes import PROBE_SCENES
-from ..sweep import (
-                     DEFAULT_GRID,
-                     PAPER_THRESHOLDS,
-                     SWEEP_METRICS,
-                     ThresholdPipeline,
-                     best_thresholds,
-                     format_sweep,
-                     parse_grid,
-                     supports_sweep,
-                     sweep_figures,
-                     sweep_thresholds,
-)
-from .ablation import (
-                     ABLATION,
-                     PAPER_TABLE_I,
-                     RATIOS,
-                     TABLE_COLUMNS,
-                     ablation,
-                     ablation_ratios,
-                     format_ablation,
-)
-from .cli import main, merge_parts, parse_args
-from .figures import draw_scenes, hss_histograms, pick_scenes
-from .records import (
-                     QUANTILES,
-                     SUBMISSION_PREFIX,
-                     evaluate_methods,
-                     format_table,
-                     score_submission,
-                     summarize,
-)
-
-__all__ = [
-    "ABLATION", "DEFAULT_GRID", "EDGE_FIELDS", "PAPER_TABLE_I", "PAPER_THRESHOLDS", "PROBE_SCENES", "QUANTILES",
-    "RATIOS", "SUBMISSION_PREFIX", "SWEEP_METRICS", "TABLE_COLUMNS", "ThresholdPipeline", "ablation",
-    "ablation_ratios", "best_thresholds", "draw_scenes", "edge_fields", "evaluate_methods", "format_ablation",
-    "format_sweep", "format_table", "hss_histograms", "main", "merge_parts", "parse_args", "parse_grid",
-    "pick_scenes", "score_submission", "summarize", "supports_sweep", "sweep_figures", "sweep_thresholds",
-]

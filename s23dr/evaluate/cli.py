@@ -13,7 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..sweep import (
+from ..run.sweep import (
     best_thresholds,
     format_sweep,
     parse_grid,
@@ -134,7 +134,7 @@ def _write_json(path: Path, obj: Any) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.weights is not None:  # the methods read their weights from there, in this call only
-        from ..methods import weights_folder
+        from ..entry import weights_folder
 
         with weights_folder(args.weights):
             return _main(args)

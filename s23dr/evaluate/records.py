@@ -1,6 +1,6 @@
 """Per-scene records of methods (or of a submission file) on data with GT, and their summary table.
 
-``evaluate_methods(rows, methods)`` runs each method through ``s23dr.runner`` (parallel, one
+``evaluate_methods(rows, methods)`` runs each method through ``s23dr.run.runner`` (parallel, one
 result per row, failures scored as the empty solution) and returns ``{"records", "summary",
 "unavailable"}``. A record is one scene of one method: ``method, order_id, index, hss, f1,
 iou, seconds, used, reason, failed``, the edge counts ``EDGE_FIELDS`` (with GT) plus the extra
@@ -92,8 +92,8 @@ def evaluate_methods(
     fewer scenes, all of them) for one reason is stopped and left out of records and
     summary; ``"unavailable": {method: reason}`` says why (always present, maybe empty).
     """
-    from ..passes import Probe, Unavailable
-    from ..runner import predict_rows
+    from ..run.passes import Probe, Unavailable
+    from ..run.runner import predict_rows
 
     rows = _rows_for_passes(rows, limit)
     records: list[dict[str, Any]] = []
@@ -177,7 +177,7 @@ def score_submission(
     Returns ``{"records", "summary", "missing", "extra"}``; the records' method is
     ``"submission:<file name>"``.
     """
-    from ..passes import parallel_map
+    from ..workers import parallel_map
     from ..submission import read_submission
 
     preds = read_submission(path)

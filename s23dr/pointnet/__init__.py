@@ -1,26 +1,12 @@
-"""The paper's 3D learning stage: VertexNet / EdgeNet, their losses, configs, training and weights.
+"""The paper's method at inference: what ``script.py`` runs, Stage 1 to the wireframe.
 
-Patch extraction (``candidates.py``, ``patches.py``) produces the inputs; ``train.py`` fits the
-nets on patch shards; ``weights.load_model`` brings a trained net back for inference. Names
-below are imported lazily, so ``import s23dr.pointnet.patches`` does not pull in torch.
+- ``stage1/``: coarse vertex candidates, by named routes (the paper's clusters, the depth fallback,
+  the lines lifted to 3D; ``fusion.py`` fuses aligned depth into the cloud's holes first);
+- ``patches.py``: the nets' point patches; ``pairs.py``: the edge proposals; ``merge.py``,
+  ``multiview.py``: vertices merged, and triangulated from the Gestalt dots;
+- ``config.py``, ``models.py``, ``weights.py``, ``forward.py``: VertexNet / EdgeNet, on disk and in
+  the fast forward; ``net_server.py``: one process holding the nets for the runner's workers;
+- ``predict.py``: the pipeline; ``variants.py``: its named variants, registered as methods.
+
+Training is ``s23dr.training``; research that is not shipped, ``s23dr.research``.
 """
-from __future__ import annotations
-
-import importlib
-from typing import Any
-
-_EXPORTS = {
-    "CONFIGS": "config", "AugmentConfig": "config", "EdgeNetConfig": "config", "Preset": "config",
-    "TrainConfig": "config", "VertexNetConfig": "config",
-    "EdgeNet": "models", "EdgeOutput": "models", "VertexNet": "models", "VertexOutput": "models",
-    "build_model": "models", "pad_points": "models",
-    "load_model": "weights", "save_model": "weights",
-}
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str) -> Any:
-    """Import ``name`` from its submodule on first use."""
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)

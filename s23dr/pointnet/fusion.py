@@ -3,7 +3,7 @@
 The paper's Stage 1 clusters COLMAP points under the Gestalt vertex dots, so a vertex with no
 COLMAP point near it (a whole roof plane without points is common) gets no candidate: on our
 validation splits 91 % of the missed GT vertices have no COLMAP point within 0.5 m
-(docs/RESULTS.md §5). Every view also has a metric depth map (Metric3Dv2 in 2025, MoGe in
+(docs/RESULTS.md). Every view also has a metric depth map (Metric3Dv2 in 2025, MoGe in
 2026) whose scale is off by 5-15 % and which has a low-frequency error on top. This module
 
 1. **aligns** each view's depth map to the COLMAP points that view observes: a robust fit of the
@@ -60,7 +60,7 @@ class FusionConfig:
     min_fit_points: int = 20  # a view with fewer observed points with depth adds no depth points
     stride_px: float = 8.0  # one depth sample every this many pixels (at 1024 px width)
     #: relative depth range over a sample's 3x3 sample neighbourhood: 0.1 gave the best recall of
-    #: 0.02 / 0.05 / 0.1 / 0.2 / 1 on 40 tune scenes (docs/RESULTS.md §9)
+    #: 0.02 / 0.05 / 0.1 / 0.2 / 1 on 40 tune scenes
     max_jump: float = 0.1
     hole_radius: float = 0.5  # m: samples this close to a COLMAP point are not added
     max_depth: float = 60.0  # m: farther samples are dropped

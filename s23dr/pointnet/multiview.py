@@ -40,7 +40,8 @@ from scipy.spatial import cKDTree
 
 from ..colors import GESTALT, VERTEX_CLASSES
 from ..sample import Scene, View
-from .candidates import Candidates, depth_scale
+from .stage1.candidates import Candidates
+from .stage1.depth_fallback import depth_scale
 from .gestalt import blob_depths, blob_stats
 from .merge import merge_vertices
 

@@ -1,4 +1,4 @@
-"""The nets in one process per GPU, their forwards batched across scenes (issue 12).
+"""The nets in one process per GPU, their forwards batched across scenes.
 
 On a CUDA machine the runner's worker processes do the CPU work of every scene (decoding,
 Stage 1, patch extraction, triangulation, pair proposal) and never load a net. The parent
@@ -91,7 +91,7 @@ class NetServer:
 
     @property
     def device(self):
-        from .device import torch_device
+        from ..device import torch_device
 
         if self._device is None:
             self._device = torch_device(self.cfg.device)
@@ -239,11 +239,6 @@ def connect(requests: Any, replies: tuple, counter: Any, timeout: float) -> None
     """Make this process a worker of the server whose ``worker_args()`` these are."""
     global _CLIENT
     _CLIENT = NetClient(requests, replies, counter, timeout)
-
-
-def disconnect() -> None:
-    global _CLIENT
-    _CLIENT = None
 
 
 def client() -> NetClient | None:

@@ -5,28 +5,11 @@
     -> merge refined vertices closer than ``merge_distance`` -> pair proposals (pairs.py)
     -> edge patches -> EdgeNet -> keep p >= 0.65 -> Wireframe (edge classes: Gestalt votes)
 
-Ablation rows of the paper's Table I (``use_vertex_classifier``, ``use_edge_classifier``):
+The named variants of this pipeline (the paper's ablation rows, and what is not in the paper) are
+one table, ``variants.VARIANTS``.
 
-- ``pointnet-noclass``: "our method": candidate centres as vertices, edges by Gestalt support
-  (the proposals whose score reaches ``noclass_min_score``), no network;
-- ``pointnet-vertexclass``: "+ vertex classification": VertexNet filters and refines, edges by
-  Gestalt support;
-- ``pointnet``: "+ edge classification": both networks.
-
-Not in the paper: ``pointnet-tta`` is ``pointnet`` with VertexNet's outputs averaged over
-``TTA_ROTATIONS`` turns about the up axis; ``pointnet-mv`` adds the multi-view refinement
-(``multiview.py``: the refined vertices triangulated from the Gestalt vertex dots);
-``pointnet-tuned`` is ``pointnet-mv`` at the thresholds in ``weights/pointnet_tuned.json``
-(written by ``python -m s23dr.evaluate --sweep --sweep-method pointnet-mv --hold joint
---save-thresholds``, from a split other than the one it is then measured on), with the
-sparse-scene fallback: where fewer than two edges survive (a COLMAP cloud too sparse for
-Stage 1) it returns ``baseline-tuned``'s wireframe, which lifts the Gestalt vertices with the
-depth maps instead. The fused entry (``pointnet-fused-mv`` / ``-tuned``) also merges by
-triangulation views and drops weak untriangulated vertices (``FUSED_MERGE``). The paper's rows
-keep its 0.59 / 0.65, no rotations, no triangulation, its merge and no fallback.
-
-Weights are loaded by name with ``weights.load_model`` (``weights/vertex_net``,
-``weights/edge_net`` by default) on first use; the patch sizes follow the loaded models'
+Weights are loaded by name with ``weights.load_model`` (``vertex_net``, ``edge_net`` of the
+weights folder by default) on first use; the patch sizes follow the loaded models'
 ``n_points``. ``last_metrics`` holds per-stage timings and counts of the latest scene.
 
 The pipeline follows ``sweep.ThresholdPipeline``: ``score(scene)`` runs Stage 1 and VertexNet
@@ -36,33 +19,30 @@ scored scene), so threshold sweeps re-threshold edges for free. ``predict`` is
 ``assemble(score(scene), cfg.vertex_threshold, cfg.edge_threshold)``. Without the edge
 classifier the edge threshold is ``noclass_min_score`` on the proposals' Gestalt score.
 
-Speed (issue 13, docs/RESULTS.md): all test-time turns of all candidates go through the
-VertexNet in one forward, all proposals through the EdgeNet in one; both run channels-last with
-their BatchNorms folded (``ChannelsLast``), on ``cfg.threads`` torch threads.
+For speed, all test-time turns of all candidates go through the VertexNet in one forward, all
+proposals through the EdgeNet in one; both run channels-last with their BatchNorms folded
+(``ChannelsLast``), on ``cfg.threads`` torch threads.
 """
 from __future__ import annotations
 
-import json
 import logging
 import time
-from typing import TYPE_CHECKING
 from dataclasses import dataclass, field, replace
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..arrays import unique_sorted
-from ..methods import register
 from ..sample import Scene, Wireframe
 from . import net_server
-from .candidates import RECOMMENDED, CandidateConfig, Candidates, concat_candidates, find_candidates
-from .fusion import FusionConfig, unfused
-from .forward import ChannelsLast, run_patches, torch_threads  # noqa: F401 (ChannelsLast, torch_threads: re-exported)
+from .forward import ChannelsLast, run_patches
+from .fusion import unfused
 from .merge import merge_vertices
 from .multiview import MultiViewConfig, dot_candidates, triangulate
 from .pairs import PairConfig, Proposals, collinear_redundant, propose_pairs
 from .patches import VERTEX_CHANNELS, EdgePatchConfig, SceneContext, VertexPatchConfig, edge_patches, vertex_patches
-from .stage1 import stage_scene
+from .stage1 import Route, find_candidates, stage_scene
+from .stage1.candidates import Candidates, concat_candidates
 
 if TYPE_CHECKING:  # torch is imported on first use only
     import torch
@@ -116,10 +96,9 @@ class PipelineConfig:
     threads: int | None = 1
     device: str | None = None  # None: S23DR_DEVICE, else cuda when available (device.torch_device)
     seed: int = 0
-    candidates: CandidateConfig = RECOMMENDED  # the paper's Stage 1 plus the depth fallback
-    #: depth fused and aligned into the cloud's holes (fusion.py, not in the paper): Stage 1 and
-    #: both nets' patches then read the fused cloud; None = the COLMAP cloud alone
-    fusion: FusionConfig | None = None
+    #: Stage 1 (``stage1.ROUTES``; default ``colmap``: the paper's plus the depth fallback). A route that fuses
+    #: depth into the cloud's holes (fusion.py, not in the paper) makes both nets' patches read the fused cloud
+    stage1: Route = field(default_factory=Route)
     vertex_patch: VertexPatchConfig = field(default_factory=VertexPatchConfig)
     edge_patch: EdgePatchConfig = field(default_factory=EdgePatchConfig)
     pairs: PairConfig = field(default_factory=PairConfig)
@@ -159,7 +138,7 @@ class PointNetPipeline:
     def device(self):
         """The nets' device, chosen once per pipeline (``device.torch_device``)."""
         if self._device is None:
-            from .device import torch_device
+            from ..device import torch_device
 
             self._device = torch_device(self.cfg.device)
         return self._device
@@ -171,7 +150,7 @@ class PointNetPipeline:
 
         path = stem(name).with_suffix(".json")
         if not path.exists():
-            raise FileNotFoundError(f"{path} is missing: train it with `python -m s23dr.pointnet.train` "
+            raise FileNotFoundError(f"{path} is missing: train it with `python -m s23dr.training.train` "
                                     f"(or use pointnet-noclass, which needs no weights)")
         client = net_server.client()
         if client is not None:
@@ -304,9 +283,9 @@ class PointNetPipeline:
     def score(self, scene: Scene) -> "ScoredScene":
         """Everything that does not depend on the thresholds: candidates and their VertexNet outputs."""
         t0 = time.perf_counter()
-        scene = stage_scene(scene, self.cfg.fusion)  # the fused cloud, with fusion on
+        scene = stage_scene(scene, self.cfg.stage1.fusion)  # the fused cloud, where the route fuses
         ctx = SceneContext(scene)
-        cands = find_candidates(scene, self.cfg.candidates)
+        cands = find_candidates(scene, self.cfg.stage1)
         mv = self.cfg.multiview
         if mv is not None and mv.candidates and self.cfg.use_vertex_classifier:
             cands = concat_candidates(cands, dot_candidates(scene, cands.centers, mv))
@@ -383,120 +362,3 @@ class ScoredScene:
 def pipeline(name: str, **overrides) -> PointNetPipeline:
     """A pipeline with ``PipelineConfig`` fields overridden."""
     return PointNetPipeline(replace(PipelineConfig(), **overrides), name=name)
-
-
-@register("pointnet")
-def _full() -> PointNetPipeline:
-    return pipeline("pointnet")
-
-
-TUNED_PATH = Path(__file__).resolve().parents[2] / "weights" / "pointnet_tuned.json"
-
-
-def load_thresholds(path: str | Path | None = None) -> dict[str, float]:
-    """``vertex_threshold`` and ``edge_threshold`` from a ``--save-thresholds`` JSON (default: the weights folder's)."""
-    from ..methods import weights_dir
-
-    path = Path(path) if path is not None else weights_dir() / TUNED_PATH.name
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} is missing: make it with `python -m s23dr.evaluate --data DIR --sweep "
-                                f"--sweep-method pointnet-mv --hold joint --save-thresholds {path}` "
-                                f"on a split you will not report")
-    data = json.loads(path.read_text())
-    return {k: float(data[k]) for k in ("vertex_threshold", "edge_threshold")}
-
-
-#: test-time rotations of ``pointnet-tta`` / ``pointnet-tuned``: VertexNet val offset error
-#: 0.337 m with 1, 0.324 m with 4, 0.323 m with 8 (docs/RESULTS.md)
-TTA_ROTATIONS = 4
-
-
-@register("pointnet-tta")
-def _tta() -> PointNetPipeline:
-    return pipeline("pointnet-tta", tta_rotations=TTA_ROTATIONS)
-
-
-#: multi-view refinement of ``pointnet-mv`` / ``pointnet-tuned`` (multiview.py)
-MULTIVIEW = MultiViewConfig()
-
-
-@register("pointnet-mv")
-def _mv() -> PointNetPipeline:
-    return pipeline("pointnet-mv", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW)
-
-
-#: the fallback of ``pointnet-tuned`` for scenes with fewer than two kept edges: on the 120 tune
-#: scenes it replaces 3 and adds 0.001 HSS; on the val splits it replaces 5 + 1 of 200 scenes
-#: that scored 0-0.016 alone (docs/RESULTS.md)
-SPARSE_FALLBACK = "baseline-tuned"
-
-
-@register("pointnet-tuned")
-def _tuned() -> PointNetPipeline:
-    return pipeline("pointnet-tuned", tta_rotations=TTA_ROTATIONS, multiview=MULTIVIEW, **load_thresholds(),
-                    fallback=SPARSE_FALLBACK)
-
-
-#: the Stage-1 route of the ``pointnet-fused*`` methods where the weights folder's ``entry.json`` names none (issue
-#: 19): the COLMAP entry's Stage 1 and line ends over the cloud fused with aligned depth (stage1.ROUTES,
-#: docs/RESULTS.md §9); their nets read the point-source flag
-FUSED_ROUTE = "fused-lines"
-
-#: test-time turns of ``pointnet-fused-mv`` / ``-tuned``: 2, not 4, for the speed target (issue 19): on the 120 tune
-#: scenes 4 -> 2 turns costs 0.0018 mean HSS and halves the VertexNet's time (benchmarks/tta_hss.py, RESULTS §9)
-FUSED_TTA_ROTATIONS = 2
-
-
-def fused_route(weights: Path | None = None) -> str:
-    """The Stage-1 route the weights folder's nets were trained on: ``entry.json``'s ``stage1`` (written by the
-    retrain recipe's package step), else ``FUSED_ROUTE``. ``weights``: default ``methods.weights_dir()``."""
-    from ..methods import weights_dir
-    from .stage1 import ROUTES
-
-    entry = (weights if weights is not None else weights_dir()) / "entry.json"
-    route = json.loads(entry.read_text()).get("stage1") if entry.is_file() else None
-    route = route or FUSED_ROUTE
-    if route not in ROUTES:
-        raise ValueError(f"{entry} names the Stage-1 route {route!r}; known: {', '.join(ROUTES)}")
-    return route
-
-
-def _fused(name: str, **overrides) -> PointNetPipeline:
-    from .stage1 import ROUTES
-
-    route = ROUTES[fused_route()]
-    return pipeline(name, candidates=route.candidates, fusion=route.fusion, **overrides)
-
-
-@register("pointnet-fused")
-def _fused_plain() -> PointNetPipeline:
-    return _fused("pointnet-fused")
-
-
-#: the merge and keep settings of ``pointnet-fused-mv`` / ``-tuned`` (not in the paper; issue 19, RESULTS §9, sixth
-#: session): refined vertices within 0.8 m merged, weighted by probability * (1 + triangulation views) ** 2, and an
-#: untriangulated vertex kept at probability 0.7 or more. Chosen on the 120 tune scenes at the thresholds then tuned
-#: (the shipped nets: 0.5881 -> 0.5997 mean HSS there); half of the entry's kept vertices 0.5-1.5 m from a GT vertex
-#: were duplicates of a nearer one, most of the rest untriangulated
-FUSED_MERGE = {"merge_distance": 0.8, "merge_view_weight": 2.0, "untriangulated_threshold": 0.7}
-
-
-@register("pointnet-fused-mv")
-def _fused_mv() -> PointNetPipeline:
-    return _fused("pointnet-fused-mv", tta_rotations=FUSED_TTA_ROTATIONS, multiview=MULTIVIEW, **FUSED_MERGE)
-
-
-@register("pointnet-fused-tuned")
-def _fused_tuned() -> PointNetPipeline:
-    return _fused("pointnet-fused-tuned", tta_rotations=FUSED_TTA_ROTATIONS, multiview=MULTIVIEW, **FUSED_MERGE,
-                  **load_thresholds(), fallback=SPARSE_FALLBACK)
-
-
-@register("pointnet-noclass")
-def _noclass() -> PointNetPipeline:
-    return pipeline("pointnet-noclass", use_vertex_classifier=False, use_edge_classifier=False)
-
-
-@register("pointnet-vertexclass")
-def _vertexclass() -> PointNetPipeline:
-    return pipeline("pointnet-vertexclass", use_edge_classifier=False)

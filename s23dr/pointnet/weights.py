@@ -1,8 +1,9 @@
 """Models on disk as ``NAME.safetensors`` (tensors) + ``NAME.json`` (kind, config, metadata).
 
-Loading reads only safetensors and JSON, so it never runs pickle. A bare name such as
-``vertex_net`` is looked up in the working folder, then in ``s23dr.methods.weights_dir()``
-(the repository's ``weights/`` unless ``--weights DIR`` chose another).
+Loading reads only safetensors and JSON, so it never runs pickle. A relative name such as
+``vertex_net`` is found by the entry contract's one rule (``s23dr.entry.net_stem``: the working
+folder, then the weights folder, then the research nets). ``save_tensors`` is the one atomic writer
+of the pair, for every net of the project.
 """
 from __future__ import annotations
 
@@ -17,25 +18,14 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from ..methods import weights_dir
+from ..entry import NET_SUFFIXES, net_stem
 from .config import from_dict, to_dict
 from .models import CONFIG_CLASSES, build_model, model_kind
 
 log = logging.getLogger(__name__)
 
 FORMAT = "s23dr-pointnet/1"
-WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"  # the shipped weights
-
-
-def stem(path_or_name: str | os.PathLike) -> Path:
-    """Path without suffix: ``a/b.safetensors``, ``a/b.json``, ``a/b`` -> ``a/b``; bare names -> ``weights_dir()/NAME``."""
-    p = Path(path_or_name)
-    if p.suffix in (".safetensors", ".json"):
-        p = p.with_suffix("")
-    folder = weights_dir()
-    if not p.with_suffix(".json").exists() and p.parent == Path(".") and (folder / p.name).with_suffix(".json").exists():
-        p = folder / p.name
-    return p
+stem = net_stem  # where a net of this name is read from
 
 
 def jsonable(obj: Any) -> Any:
@@ -55,19 +45,27 @@ def state_dict(model: nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
 
 
-def save_model(model: nn.Module, path: str | os.PathLike, meta: dict[str, Any] | None = None) -> Path:
-    """Write ``path.safetensors`` + ``path.json`` (atomically, via temp files); returns the stem."""
-    model = getattr(model, "module", model)
-    p = stem(path)
+def save_tensors(tensors: dict[str, torch.Tensor], header: dict[str, Any], path: str | os.PathLike) -> Path:
+    """Write ``path.safetensors`` + ``path.json`` (``header``, strict JSON) atomically, via temp files; the
+    path is taken as given (a suffix dropped), never searched; returns the stem."""
+    p = Path(path)
+    if p.suffix in NET_SUFFIXES:
+        p = p.with_suffix("")
     p.parent.mkdir(parents=True, exist_ok=True)
-    header = {"format": FORMAT, "kind": model_kind(model), "config": to_dict(model.conf), "meta": meta or {}}
     tmp_w, tmp_j = p.with_suffix(".safetensors.tmp"), p.with_suffix(".json.tmp")
     # one metadata key: safetensors writes several in no fixed order, and equal weights should be equal bytes
-    save_file(state_dict(model), str(tmp_w), metadata={"s23dr": f"{FORMAT} {header['kind']}"})
+    save_file(tensors, str(tmp_w), metadata={"s23dr": f"{header['format']} {header['kind']}"})
     tmp_j.write_text(json.dumps(jsonable(header), indent=1, allow_nan=False))
     os.replace(tmp_w, p.with_suffix(".safetensors"))
     os.replace(tmp_j, p.with_suffix(".json"))
     return p
+
+
+def save_model(model: nn.Module, path: str | os.PathLike, meta: dict[str, Any] | None = None) -> Path:
+    """Write a VertexNet / EdgeNet as ``path.safetensors`` + ``path.json`` (``save_tensors``); returns the stem."""
+    model = getattr(model, "module", model)
+    header = {"format": FORMAT, "kind": model_kind(model), "config": to_dict(model.conf), "meta": meta or {}}
+    return save_tensors(state_dict(model), header, path)
 
 
 def load_header(path_or_name: str | os.PathLike) -> dict[str, Any]:

@@ -24,28 +24,26 @@ import ast
 import json
 import logging
 import shutil
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable
 
 from .. import bootstrap
+from ..entry import ENTRY_JSON, RECIPE_JSON, THRESHOLDS_JSON, VOTE_NET, EntryError, entry_files, net_files, read_entry, write_entry
 
 log = logging.getLogger("s23dr.submit")
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES_OF_REPO: tuple[str, ...] = ("s23dr", "handcrafted_baseline")
-#: modules the entry runs from besides ``script.py``'s own imports (found by name at run time)
+#: modules the entry runs from besides ``script.py``'s own imports (found by name at run time: the method
+#: providers of ``methods._PROVIDERS``; the Stage-1 sources of ``stage1.SOURCES`` are added by ``source_roots``)
 ROOTS: tuple[str, ...] = ("s23dr.bootstrap", "s23dr.gpu_check", "handcrafted_baseline.methods",
-                          "s23dr.pointnet.predict")
-#: rooms only development uses: never shipped (a lazy import of one is a dev-only path)
-DEV_ONLY: tuple[str, ...] = ("s23dr.synth", "s23dr.evaluate", "s23dr.sweep", "s23dr.viz", "s23dr.submit", "s23dr.edge_metrics",
-                             "s23dr.pointnet.train", "s23dr.pointnet.train_data", "s23dr.pointnet.train_device",
-                             "s23dr.pointnet.train_step", "s23dr.pointnet.train_plots", "s23dr.pointnet.train_bench",
-                             "s23dr.pointnet.retrain", "s23dr.pointnet.dataset_gen",
-                             "s23dr.pointnet.patch_store", "s23dr.pointnet.losses", "handcrafted_baseline.tune",
+                          "s23dr.pointnet.variants")
+#: rooms only development uses: never shipped (a lazy import of one is a dev-only path), except a research
+#: source that the entry's Stage-1 route names
+DEV_ONLY: tuple[str, ...] = ("s23dr.synth", "s23dr.evaluate", "s23dr.run.sweep", "s23dr.viz", "s23dr.submit", "s23dr.edge_metrics",
+                             "s23dr.training", "s23dr.research", "handcrafted_baseline.tune",
                              "s23dr.data.__main__", "s23dr.data.download")
-#: the files of a weights folder the entry reads
-WEIGHT_GLOBS: tuple[str, ...] = ("*.safetensors", "*.json")
 GITATTRIBUTES = "".join(f"{pattern} filter=lfs diff=lfs merge=lfs -text\n" for pattern in
                         ("*.whl", "*.safetensors", "*.tar", "*.tar.gz", "*.parquet", "*.zip"))
 
@@ -116,16 +114,30 @@ def _load_time_nodes(body: list[ast.stmt]) -> Iterable[int]:
                                            for h in h.body])
 
 
-def _is_dev_only(name: str) -> bool:
+def _is_dev_only(name: str, shipped: tuple[str, ...] = ()) -> bool:
+    """Whether ``name`` lies in a development-only room and not in (or above) one of the ``shipped`` packages."""
+    if any(name == s or name.startswith(s + ".") or s.startswith(name + ".") for s in shipped):
+        return False
     return any(name == d or name.startswith(d + ".") for d in DEV_ONLY)
 
 
-def entry_modules(root: Path = REPO) -> list[str]:
-    """The repo modules the entry may import (see the module docstring); ``BuildError`` when one
-    imports a development-only room at load time."""
+def source_roots(route: str | None) -> tuple[str, ...]:
+    """The Stage-1 source modules the entry may run (imported by name): every source outside the research
+    room, and the research sources of the entry's ``route``."""
+    from ..pointnet.stage1 import ROUTES, SOURCES
+
+    named = ROUTES[route].extra if route in ROUTES else ()
+    return tuple(m for n, m in SOURCES.items() if not _is_dev_only(m) or n in named)
+
+
+def entry_modules(root: Path = REPO, route: str | None = None) -> list[str]:
+    """The repo modules the entry over the Stage-1 ``route`` may import (see the module docstring);
+    ``BuildError`` when one imports a development-only room at load time."""
+    roots = ROOTS + source_roots(route)
+    shipped = tuple(m.rpartition(".")[0] for m in roots if _is_dev_only(m))  # research sources the route names
     seen: dict[str, Path] = {}
     todo: list[tuple[str, Path]] = [("__main__", root / "script.py")]
-    todo += [(m, f) for m in ROOTS if (f := module_file(m, root)) is not None]
+    todo += [(m, f) for m in roots if (f := module_file(m, root)) is not None]
     while todo:
         name, path = todo.pop()
         if name in seen:
@@ -137,7 +149,7 @@ def entry_modules(root: Path = REPO) -> list[str]:
             parts = imported.split(".")
             for i in range(1, len(parts) + 1):
                 mod = ".".join(parts[:i])
-                if _is_dev_only(mod):
+                if _is_dev_only(mod, shipped):
                     if eager:
                         raise BuildError(f"{path.relative_to(root)} imports {mod} at load time, but {mod} is "
                                          f"development-only (s23dr.submit.build.DEV_ONLY): import it where it "
@@ -152,38 +164,33 @@ def entry_modules(root: Path = REPO) -> list[str]:
 # --------------------------------------------------------------------------- the weights and the card
 
 def weight_files(folder: Path) -> list[Path]:
-    """The files of a weights folder the entry reads; ``BuildError`` when the entry is not there."""
+    """The files of a weights folder the entry reads (``entry.entry_files``); ``BuildError`` when the entry
+    is not there, or when its Stage-1 route needs the vote net and the folder lacks it."""
     if not folder.is_dir():
         raise BuildError(f"weights folder {folder} does not exist")
-    files = sorted({p for g in WEIGHT_GLOBS for p in folder.glob(g) if p.is_file()})
-    if not any(p.name == "entry.json" for p in files) and not any(p.suffix == ".safetensors" for p in files):
+    try:
+        entry = read_entry(folder)
+    except EntryError as exc:
+        raise BuildError(str(exc)) from None
+    files = entry_files(folder)
+    if not (folder / ENTRY_JSON).is_file() and not any(p.suffix == ".safetensors" for p in files):
         raise BuildError(f"{folder} holds neither entry.json nor nets (*.safetensors): not an entry's weights")
-    vote = _vote_net(folder)
-    if vote is not None:  # an entry whose Stage-1 route votes reads its vote net from a subfolder
-        found = [vote.with_suffix(s) for s in (".safetensors", ".json") if vote.with_suffix(s).is_file()]
-        if len(found) < 2:
-            raise BuildError(f"{folder}'s entry.json names a voting Stage-1 route, but {vote}.safetensors/.json "
-                             f"are not both there (the recipe's package step puts them there)")
-        files += found
-    if not (folder / "recipe.json").is_file():
+    if entry.stage1 is not None and "vote" in _route_sources(entry.stage1):
+        vote = net_files(folder, VOTE_NET)
+        if not all(p.is_file() for p in vote):
+            raise BuildError(f"{folder}'s entry.json names the Stage-1 route {entry.stage1}, which reads the vote "
+                             f"net, but {' and '.join(str(p) for p in vote)} are not both there (the recipe's "
+                             f"package step puts them there)")
+    if not (folder / RECIPE_JSON).is_file():
         log.warning("%s has no recipe.json: the model card cannot say how the weights were made", folder)
     return files
 
 
-def _vote_net(folder: Path) -> Path | None:
-    """The stem of the vote net the entry in ``folder`` reads (its ``entry.json`` route's), or None."""
-    entry = _json(folder / "entry.json") or {}
-    if "stage1" not in entry:
-        return None
-    try:
-        from s23dr.pointnet.stage1 import ROUTES
-    except ModuleNotFoundError:  # no torch here: the routes cannot be read, nor the entry run
-        return None
-    route = ROUTES.get(entry["stage1"])
-    vote = route.candidates.vote if route is not None else None
-    if vote is None or Path(vote.weights).is_absolute():
-        return None
-    return folder / vote.weights
+def _route_sources(route: str) -> tuple[str, ...]:
+    """The extra Stage-1 sources of ``route`` (none for a route this checkout does not know)."""
+    from ..pointnet.stage1 import ROUTES
+
+    return ROUTES[route].extra if route in ROUTES else ()
 
 
 def is_synthetic(folder: Path, recipe: dict[str, Any] | None) -> bool | None:
@@ -199,10 +206,10 @@ def is_synthetic(folder: Path, recipe: dict[str, Any] | None) -> bool | None:
 
 def model_card(folder: Path, synthetic: bool | None) -> str:
     """The README of the submission repo: HF YAML, then what the entry is and how it was made."""
-    entry = _json(folder / "entry.json") or {}
-    recipe = _json(folder / "recipe.json")
-    tuned = _json(folder / "pointnet_tuned.json") or {}
-    method = entry.get("method", "default (s23dr script.py's choice)")
+    entry = read_entry(folder)
+    recipe = _json(folder / RECIPE_JSON)
+    tuned = _json(folder / THRESHOLDS_JSON) or {}
+    method = entry.method or "default (s23dr script.py's choice)"
     tags = ["s23dr", "hoho25k", "wireframe", "3d-reconstruction", "challenge-submission"]
     if synthetic:
         tags.append("synthetic-data")
@@ -218,17 +225,17 @@ def model_card(folder: Path, synthetic: bool | None) -> str:
         lines += ["> **These weights are synthetic-trained.** They were trained on scenes made by s23dr's own "
                   "generator (`s23dr/synth`), written in the HoHo schema, never on real HoHo data. The "
                   "numbers below are on such scenes: they say how the code behaves, not what it scores on "
-                  "the leaderboard. Retrain on real data (`python -m s23dr.pointnet.retrain`) before you "
+                  "the leaderboard. Retrain on real data (`python -m s23dr.training.retrain`) before you "
                   "compete with it.", ""]
     elif synthetic is None:
         lines += ["> The data these weights were trained on is as recorded below (the recipe's sources); "
                   "whether it is real or synthetic was not recorded.", ""]
-    if entry.get("why"):
-        lines += ["## Why this method", "", str(entry["why"]), ""]
+    if entry.why:
+        lines += ["## Why this method", "", entry.why, ""]
     if tuned:
         lines += ["## Thresholds", "", "```json", json.dumps(tuned, indent=1, sort_keys=True), "```", ""]
     if recipe:
-        lines += ["## How it was made", "", f"Recipe `{recipe.get('recipe')}` of `python -m s23dr.pointnet.retrain`, "
+        lines += ["## How it was made", "", f"Recipe `{recipe.get('recipe')}` of `python -m s23dr.training.retrain`, "
                   f"code {recipe.get('code_version', {}).get('describe', '?')}, "
                   f"environment {json.dumps(recipe.get('environment', {}), sort_keys=True)}.", "",
                   "| source | data | split | samples |", "|---|---|---|---|"]
@@ -289,9 +296,9 @@ def build(out: Path, weights: Path = REPO / "weights", wheels: bool = False, pyt
         if not force:
             raise BuildError(f"{out} exists and is not empty: choose another --out, or --force to replace it")
         shutil.rmtree(out)
-    modules = entry_modules()
     weights = Path(weights)
     files = weight_files(weights)
+    modules = entry_modules(route=read_entry(weights).stage1)
     if synthetic is None:
         synthetic = is_synthetic(weights, _json(weights / "recipe.json"))
     out.mkdir(parents=True, exist_ok=True)
@@ -307,8 +314,7 @@ def build(out: Path, weights: Path = REPO / "weights", wheels: bool = False, pyt
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(f, dst)
     if members:
-        entry = out / "weights" / "entry.json"
-        (entry).write_text(json.dumps({**(_json(entry) or {}), "members": members}, indent=2) + "\n")
+        write_entry(out / "weights", replace(read_entry(out / "weights"), members=members))
     (out / "requirements.txt").write_text(runtime_requirements())
     (out / "README.md").write_text(model_card(weights, synthetic))
     (out / ".gitattributes").write_text(GITATTRIBUTES)

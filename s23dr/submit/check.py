@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from ..entry import read_entry
 from .sandbox import CONNECT_LOG_ENV, Finished, connect_attempts, guard, run_as_harness
 
 log = logging.getLogger("s23dr.submit")
@@ -200,8 +201,7 @@ def check(folder: str | os.PathLike, src: str, cfg: CheckConfig = CheckConfig())
     laid = lay_out(src, cfg.split, cfg.limit, cfg.private_fraction, data)
     n_pub = laid.parts.count("public")
     spec = os.environ.get("S23DR_MEMBERS")
-    entry = json.loads((model / "weights" / "entry.json").read_text()) if (model / "weights" / "entry.json").is_file() else {}
-    if laid.copied and spec and entry.get("members") != spec:
+    if laid.copied and spec and read_entry(model / "weights").members != spec:
         rep.say(f"note: SRC is read here with --members '{spec}', but the repo's weights/entry.json does not carry it, "
                 f"so script.py reads the copied files without it (build the repo with --members '{spec}')")
     rep.say(f"submission repo {folder} -> {model} (output_path), variant {cfg.variant}, time limit {cfg.time_limit:.0f} s")

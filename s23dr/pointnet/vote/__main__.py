@@ -1,4 +1,0 @@
-"""``python -m s23dr.pointnet.vote``: see ``train.py``."""
-from .train import main
-
-main()

@@ -1,0 +1,4 @@
+"""``python -m s23dr.research.vote``: see ``train.py``."""
+from .train import main
+
+main()

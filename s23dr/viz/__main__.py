@@ -1,0 +1,4 @@
+"""``python -m s23dr.viz``: see ``cli.py``."""
+from .cli import main
+
+main()
