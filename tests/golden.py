@@ -8,6 +8,12 @@ unchanged. A change of the entry on purpose rewrites the file with ``--write`` a
 
 The scenes come from the generator (``s23dr.synth.make_row``, deterministic in its seed); the digest
 tells a changed generator (or a library that computes the scenes) from a changed pipeline.
+
+"To the float" holds for one numeric environment only: the same scenes drawn and predicted with other
+library releases or on a CPU with other vector units (numpy's SIMD dispatch, torch's CPU kernels)
+differ in the last bits, and those bits can move a pixel or a threshold decision. The file therefore
+records ``environment()`` when written, and the test compares where it matches; elsewhere it skips and
+names the difference (rewrite the file there from a trusted commit to use the check on that machine).
 """
 from __future__ import annotations
 
@@ -34,6 +40,24 @@ METHODS: dict[str, str] = {
     "colmap-ablation": f"pointnet-tuned@{ABLATION}",
     "baseline-tuned": "baseline-tuned",
 }
+
+
+def environment() -> dict[str, str]:
+    """The releases and CPU dispatch that decide the last bits of the scenes and the predictions."""
+    import cv2
+    import PIL
+    import pycolmap
+    import scipy
+    import torch
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features
+    except ImportError:  # numpy < 2
+        from numpy.core._multiarray_umath import __cpu_features__ as features
+
+    simd = ",".join(k for k in ("AVX2", "FMA3", "AVX512F", "AVX512_SKX", "AVX512_ICL", "AVX512_SPR") if features.get(k))
+    return {"numpy": np.__version__, "numpy_simd": simd, "scipy": scipy.__version__, "opencv": cv2.__version__,
+            "pillow": PIL.__version__, "pycolmap": pycolmap.__version__, "torch": torch.__version__,
+            "torch_cpu": torch.backends.cpu.get_cpu_capability()}
 
 
 def row_digest(row: dict[str, Any]) -> str:
@@ -83,7 +107,7 @@ def main(argv: list[str] | None = None) -> None:
     if a.write:
         GOLDEN.parent.mkdir(parents=True, exist_ok=True)
         GOLDEN.write_text(json.dumps({"image_size": IMAGE_SIZE, "methods": {k: v.replace(str(REPO) + "/", "") for k, v in METHODS.items()},
-                                     "scenes": got}, indent=0) + "\n")
+                                     "environment": environment(), "scenes": got}, indent=0) + "\n")
         print(f"wrote {GOLDEN}")
     else:
         print(json.dumps({k: {m: len(v[m]["vertices"]) for m in METHODS} for k, v in got.items()}, indent=1))

@@ -1,4 +1,4 @@
-"""A faithful local stand-in of the Hugging Face Hub for end-to-end tests (issue 11).
+"""A faithful local stand-in of the Hugging Face Hub for end-to-end tests.
 
 The real clients (``huggingface_hub``: ``HfApi``, ``HfFileSystem``, ``hf_hub_download``,
 ``snapshot_download``, ``create_repo``, ``upload_file``, ``upload_folder``;

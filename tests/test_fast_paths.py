@@ -1,4 +1,4 @@
-"""The speed paths of issue 13 give what the plain code gave: cv2 PNG decode, bulk COLMAP
+"""The speed paths give what the plain code gave: cv2 PNG decode, bulk COLMAP
 access, cached Gestalt class images, channels-last nets, one batched forward for all turns."""
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def test_png_bytes_decode_like_pil(kind):
 
 
 def _loop_colmap(blob: bytes) -> tuple[dict, sample.Points]:
-    """The per-point reading of ``read_colmap_zip`` before issue 13 (reference)."""
+    """The per-point reading of ``read_colmap_zip`` as the plain code did it (reference)."""
     import tempfile
     import zipfile
     from pathlib import Path
@@ -235,7 +235,7 @@ def test_batched_turns_equal_one_forward_per_turn(fast_forward):
     pts = rng.normal(size=(10, 32, net.conf.in_channels)).astype(np.float32)
     patches = Patches(pts, rng.integers(1, 33, 10))
     off, logit = pipe.vertex_outputs(net, patches)
-    offsets, logits = [], []  # the loop before issue 13: one forward per turn, the net's own layout
+    offsets, logits = [], []  # the plain loop: one forward per turn, the net's own layout
     mask = torch.from_numpy(np.arange(32)[None, :] < patches.n_valid[:, None])
     for rot in tta_rotation_matrices(4):
         p = pts.copy()

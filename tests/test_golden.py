@@ -1,5 +1,6 @@
 """The golden check (``tests/golden.py``): the shipped entry, the COLMAP-only ablation entry and the
-tuned baseline give, on a fixed set of scenes, exactly the wireframes stored when the file was written."""
+tuned baseline give, on a fixed set of scenes, exactly the wireframes stored when the file was written,
+in the numeric environment it was written in (``tests.golden.environment``)."""
 from __future__ import annotations
 
 import json
@@ -7,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from tests.golden import GOLDEN, METHODS, SCENES, predictions
+from tests.golden import GOLDEN, METHODS, SCENES, environment, predictions
 
 pytestmark = pytest.mark.slow
 
@@ -15,6 +16,15 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def stored():
     return json.loads(GOLDEN.read_text())
+
+
+@pytest.fixture(scope="module")
+def same_environment(stored):
+    here = environment()
+    other = {k: (v, here.get(k)) for k, v in stored["environment"].items() if here.get(k) != v}
+    if other:
+        pytest.skip(f"written under another numeric environment (stored, here): {other}; the last bits differ "
+                    f"there, so to-the-float is not defined (python -m tests.golden --write from a trusted commit)")
 
 
 @pytest.fixture(scope="module")
@@ -27,14 +37,18 @@ def test_the_golden_file_covers_the_scenes_and_methods(stored):
     assert set(stored["methods"]) == set(METHODS)
 
 
-def test_the_scenes_are_the_stored_ones(stored, now):
+def test_the_file_records_its_environment(stored):
+    assert set(stored["environment"]) == set(environment())
+
+
+def test_the_scenes_are_the_stored_ones(stored, same_environment, now):
     changed = [k for k in stored["scenes"] if stored["scenes"][k]["digest"] != now[k]["digest"]]
     assert not changed, (f"the generator gave other inputs for {changed}: the golden check compares pipelines on "
                          f"the same scenes only (python -m tests.golden --write, after checking why)")
 
 
 @pytest.mark.parametrize("label", list(METHODS))
-def test_the_wireframes_are_identical_to_the_float(stored, now, label):
+def test_the_wireframes_are_identical_to_the_float(stored, same_environment, now, label):
     for key, want in stored["scenes"].items():
         got = now[key][label]
         v0, v1 = np.asarray(want[label]["vertices"], np.float64), np.asarray(got["vertices"], np.float64)

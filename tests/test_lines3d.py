@@ -1,4 +1,4 @@
-"""Lines triangulated across views (issue 19, ``lines3d.py``): 2D strokes split at their bends, the
+"""Lines triangulated across views (``s23dr/pointnet/stage1/lines3d.py``): 2D strokes split at their bends, the
 robust depth along a stroke, and candidates where two strokes meet at a corner with no dot and no point."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The GT-labelled decisions of benchmarks/oracle_bounds.py (the upper bounds reported in RESULTS §5)."""
+"""The GT-labelled decisions of benchmarks/oracle_bounds.py (the upper bounds reported in docs/RESULTS.md)."""
 from __future__ import annotations
 
 import importlib.util

@@ -148,7 +148,8 @@ def test_workers_are_spawned_where_cuda_may_be_used(monkeypatch):
     """A forked child cannot use its parent's CUDA context: spawn when a GPU is visible or in use."""
     import torch
 
-    from s23dr.run import runner, workers
+    from s23dr import workers
+    from s23dr.run import runner
 
     monkeypatch.delenv("S23DR_DEVICE", raising=False)
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)

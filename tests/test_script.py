@@ -164,8 +164,10 @@ def test_default_method_follows_the_weights(tmp_path, monkeypatch):
     assert script.default_method(tmp_path) == "baseline"
     (tmp_path / "baseline_tuned.json").write_text("{}")
     assert script.default_method(tmp_path) == "baseline-tuned"
-    for name in ("vertex.safetensors", "edge.safetensors"):
-        (tmp_path / name).write_bytes(b"")
+    from s23dr.entry import EDGE_NET, VERTEX_NET, net_files
+
+    for path in net_files(tmp_path, VERTEX_NET) + net_files(tmp_path, EDGE_NET):
+        path.write_bytes(b"")
     monkeypatch.setattr("s23dr.methods.available", lambda: ["baseline", "pointnet"])
     monkeypatch.setitem(sys.modules, "s23dr.pointnet.predict", None)
     assert script.default_method(tmp_path) == "pointnet"
@@ -181,6 +183,9 @@ def test_default_method_follows_the_weights(tmp_path, monkeypatch):
     (tmp_path / "entry.json").write_text('{"method": "pointnet-tuned"}')
     assert script.default_method(tmp_path) == "pointnet"
     (tmp_path / "pointnet_tuned.json").write_text('{"vertex_threshold": 0.5, "edge_threshold": 0.5}')
+    # ... and its sparse-scene fallback's baseline_tuned.json, which a sparse scene would ask for mid-run
+    assert script.default_method(tmp_path) == "pointnet"
+    (tmp_path / "baseline_tuned.json").write_text("{}")
     assert script.default_method(tmp_path) == "pointnet-tuned"
 
 

@@ -1,4 +1,4 @@
-"""The learned vote Stage 1 (issue 19, ``s23dr/pointnet/vote/``): clustering, inputs, training, the
+"""The learned vote Stage 1 (research, ``s23dr/research/vote/``): clustering, inputs, training, the
 weights' round trip, the frame of the candidates and the routes."""
 from __future__ import annotations
 
