@@ -345,7 +345,7 @@ def run(plan: Plan):
 
     from s23dr.data import DataError, load
     from s23dr.run.runner import predict_rows
-    from s23dr.submission import SubmissionWriter, convert
+    from s23dr.submission import SubmissionWriter, WriterConfig
 
     if plan.fallback == plan.method:
         plan = Plan(**{**plan.__dict__, "fallback": None})
@@ -360,6 +360,10 @@ def run(plan: Plan):
         if not torch.cuda.is_available():
             log.error("--device cuda, but torch %s sees no GPU: use --device auto or cpu", torch.__version__)
             raise SystemExit(2)
+    # the whole file at once, an empty row per sample, rewritten as predictions fill it: a kill leaves it whole
+    primary = sorted(plan.outputs, key=lambda p: p.suffix.lower() == ".json")[0]
+    ids = first_pass(plan)
+    writer = SubmissionWriter(primary, WriterConfig.from_env(), ids, copies=plan.outputs)
     try:
         # encoded: the images travel to the workers as their PNG bytes and are decoded there
         rows = iter(load(plan.source, plan.split, revision=plan.revision, token=plan.token,
@@ -368,6 +372,7 @@ def run(plan: Plan):
     except Exception as exc:  # nothing readable there: say what and where, no traceback
         log.error("cannot read the data %s: %s", plan.source, exc if isinstance(exc, DataError)
                   else f"{type(exc).__name__}: {exc}")
+        writer.close()
         raise SystemExit(1) from exc
     if first is not None:
         if check_first_row(first, plan) and plan.device == "auto":
@@ -375,23 +380,19 @@ def run(plan: Plan):
         rows = chain([first], rows)
     if plan.limit is not None:
         rows = islice(rows, plan.limit)
-    counter = count_in_background(plan.source, plan.split)
+    counter = (lambda: len(ids)) if ids is not None else count_in_background(plan.source, plan.split)
     watch = ReadWatch(plan)
     total = (lambda: min(plan.limit, counter() or plan.limit)) if plan.limit is not None else counter
 
-    primary = sorted(plan.outputs, key=lambda p: p.suffix.lower() == ".json")[0]
     report = RunReport(os.environ.get(RUN_REPORT_ENV))
-    with SubmissionWriter(primary) as writer, report:
+    with writer, report:
         summary = predict_rows(
             rows, plan.method, workers=plan.workers, time_limit=plan.time_limit, fallback=plan.fallback,
             on_result=lambda r: (writer.write_wireframe(r.order_id, r.wireframe), watch.add(r), report.add(r)),
             total=total, start=START, net_server=plan.net_server,
         )
     watch.finish()
-    for other in plan.outputs:
-        if other != primary:
-            convert(primary, other)
-    log.info("wrote %d rows to %s", writer.n_rows, ", ".join(map(str, plan.outputs)))
+    log.info("wrote %d rows (%d predicted) to %s", writer.n_file_rows, writer.n_rows, ", ".join(map(str, plan.outputs)))
     if summary.data_error:
         log.error("the data stopped early (%s): the submission misses the samples after row %d",
                   summary.data_error, summary.n)
@@ -401,6 +402,27 @@ def run(plan: Plan):
         if plan.mode != "competition":  # locally, a failing exit status; the competition keeps its file
             raise SystemExit(1)
     return summary
+
+
+def first_pass(plan: Plan) -> list[str] | None:
+    """The order_ids the submission starts with (``s23dr.data.order_ids``: tar headers and small
+    members, parquet order_id columns), cut to ``--limit``; None for a hub id or a failed pass
+    (the file then grows as rows are predicted)."""
+    from s23dr.data import order_ids
+
+    t0 = time.monotonic()
+    try:
+        ids = order_ids(plan.source, plan.split)
+    except Exception as exc:
+        log.warning("no first pass over %s (%s): the submission grows as rows are predicted", plan.source, exc)
+        return None
+    if ids is None:
+        log.info("%s is a hub id: the submission grows as rows are predicted", plan.source)
+        return None
+    ids = ids[:plan.limit] if plan.limit is not None else ids
+    log.info("%s: %d samples (first pass in %.2f s); the submission starts as their empty rows", plan.source,
+             len(ids), time.monotonic() - t0)
+    return ids
 
 
 def offline() -> None:

@@ -1,27 +1,32 @@
-"""Submission rows and files: the empty solution, an incremental crash-tolerant writer, a reader.
+"""Submission rows and files: the empty solution, a writer whose file is always complete, a reader.
 
 A submission has one row per scene with the columns of ``docs/hoho_format.md`` §4::
 
     order_id (str) | wf_vertices (list of [x, y, z]) | wf_edges (list of [i, j]) | wf_classifications (list of int)
 
-``SubmissionWriter`` is made for a long run that may be cut short. Rows are buffered and
-flushed every ``flush_rows`` rows or ``flush_seconds`` seconds as one small, complete parquet
-file under ``<path>.parts/``; ``close()`` merges the parts into ``path`` (written to a
-temporary name and renamed, so ``path`` is never half-written) and removes them. If the
-process dies before ``close()``, everything flushed survives in the parts:
-``finalize(path)`` (or ``read_submission``) recovers it. A path ending in ``.json`` is
-finalised as a JSON list of row objects (the 2026 ``submission.json``); any other as parquet.
+``SubmissionWriter`` is made for a run that may be killed at any moment (the competition's
+runner SIGKILLs the entry at its time limit, then uploads whatever file is there, and a
+missing file fails the submission). Given the run's ``order_ids`` (``s23dr.data.order_ids``,
+a cheap first pass over the data), it writes the whole submission at once, the empty
+solution in every row, and then rewrites it as predictions fill the rows: every
+``flush_rows`` rows, every ``flush_seconds`` seconds (a background thread, so rows made
+before a hang are on disk too) and at ``close()``. Every rewrite goes to a temporary name
+and is renamed over the file (``os.replace``), so the file on disk is always a complete,
+readable submission. A path ending in ``.json`` is written as a JSON list of row objects
+(the 2026 ``submission.json``); any other as parquet. ``copies`` are more paths rewritten
+with it (every name of ``submission_filenames``).
 """
 from __future__ import annotations
 
 import json
 import logging
 import os
-import shutil
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -30,7 +35,6 @@ from .sample import Wireframe
 log = logging.getLogger(__name__)
 
 COLUMNS: tuple[str, ...] = ("order_id", "wf_vertices", "wf_edges", "wf_classifications")
-PARTS_SUFFIX = ".parts"
 
 
 def schema():
@@ -75,112 +79,148 @@ def _nested(value: Any, width: int) -> np.ndarray:
 
 # --------------------------------------------------------------------------- writer
 
+#: environment variables overriding ``WriterConfig``'s fields (``WriterConfig.from_env``)
+FLUSH_ROWS_ENV = "S23DR_FLUSH_ROWS"
+FLUSH_SECONDS_ENV = "S23DR_FLUSH_SECONDS"
+
+
 @dataclass(frozen=True)
 class WriterConfig:
-    """When the writer flushes its buffer to a part file."""
+    """When the writer rewrites its file(s): after ``flush_rows`` new rows, or ``flush_seconds``
+    after the first row not yet on disk (0 or less: only by rows and at close)."""
 
     flush_rows: int = 16
     flush_seconds: float = 30.0
 
+    @classmethod
+    def from_env(cls) -> "WriterConfig":
+        """The defaults, overridden by ``S23DR_FLUSH_ROWS`` / ``S23DR_FLUSH_SECONDS`` where set."""
+        default = cls()
+        rows = os.environ.get(FLUSH_ROWS_ENV)
+        seconds = os.environ.get(FLUSH_SECONDS_ENV)
+        return cls(max(1, int(rows)) if rows else default.flush_rows,
+                   float(seconds) if seconds else default.flush_seconds)
+
 
 class SubmissionWriter:
-    """Append submission rows; flushed parts survive a crash, ``close()`` writes ``path``.
+    """Fill the rows of a submission file that is complete on disk from the start.
 
-    Use as a context manager; on an exception the rows written so far are still finalised.
+    ``order_ids``: the run's samples in input order; each gets the empty solution until its
+    row is written. A row is put in the first unfilled slot of its order_id; a row whose
+    order_id has no slot left is appended after them (``order_ids`` None: every row is).
+    Use as a context manager; on an exception the rows written so far are still written.
     """
 
-    def __init__(self, path: str | Path, config: WriterConfig = WriterConfig()):
+    def __init__(self, path: str | Path, config: WriterConfig = WriterConfig(),
+                 order_ids: Sequence[str] | None = None, copies: Iterable[str | Path] = ()):
         self.path = Path(path)
+        self.paths = (self.path, *(Path(p) for p in copies if Path(p) != self.path))
         self.config = config
-        self.parts_dir = parts_dir(self.path)
-        self._buffer: list[dict[str, Any]] = []
-        self._n_parts = 0
+        empty = empty_row("")
+        self._rows: list[dict[str, Any]] = [{**empty, "order_id": str(oid)} for oid in order_ids or ()]
+        self._slots: dict[str, deque[int]] = {}
+        for i, row in enumerate(self._rows):
+            self._slots.setdefault(row["order_id"], deque()).append(i)
+        self._extra: list[dict[str, Any]] = []
         self._n_rows = 0
-        self._last_flush = time.monotonic()
+        self._pending = 0  # rows written since the last rewrite
+        self._since: float | None = None  # when the first of them came
         self._closed = False
-        if self.parts_dir.exists():
-            log.warning("removing stale parts of an earlier run in %s", self.parts_dir)
-            shutil.rmtree(self.parts_dir)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.parts_dir.mkdir(parents=True)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._warned = False
+        for p in self.paths:
+            p.parent.mkdir(parents=True, exist_ok=True)
+        with self._lock:
+            self._rewrite()
+        self._thread: threading.Thread | None = None
+        if config.flush_seconds > 0:
+            self._thread = threading.Thread(target=self._tick, name="submission-writer", daemon=True)
+            self._thread.start()
 
     @property
     def n_rows(self) -> int:
-        """Rows written so far (flushed or buffered)."""
+        """Rows written so far (on disk or pending)."""
         return self._n_rows
 
+    @property
+    def n_file_rows(self) -> int:
+        """Rows the file holds: one per order_id, and those that came without a slot."""
+        return len(self._rows) + len(self._extra)
+
     def write(self, row: Mapping[str, Any]) -> None:
-        """Append one submission row (see ``submission_row``)."""
+        """Put one submission row (see ``submission_row``) in its slot."""
         if self._closed:
             raise ValueError(f"writer for {self.path} is closed")
-        self._buffer.append({k: row[k] for k in COLUMNS})
-        self._n_rows += 1
-        due = time.monotonic() - self._last_flush >= self.config.flush_seconds
-        if len(self._buffer) >= self.config.flush_rows or due:
-            self.flush()
+        row = {k: row[k] for k in COLUMNS}
+        row["order_id"] = str(row["order_id"])
+        with self._lock:
+            slots = self._slots.get(row["order_id"])
+            if slots:
+                self._rows[slots.popleft()] = row
+            else:
+                if self._rows and not self._warned:
+                    self._warned = True
+                    log.warning("%s: order_id %r is not among the %d of the first pass; appending it (and any "
+                                "other such) after them", self.path, row["order_id"], len(self._rows))
+                self._extra.append(row)
+            self._n_rows += 1
+            self._pending += 1
+            if self._since is None:
+                self._since = time.monotonic()
+            if self._pending >= self.config.flush_rows or self._due():
+                self._rewrite()
 
     def write_wireframe(self, order_id: str, wireframe: Wireframe) -> None:
-        """Append the row of ``wireframe``."""
+        """Write the row of ``wireframe``."""
         self.write(submission_row(order_id, wireframe))
 
     def flush(self) -> None:
-        """Write the buffered rows as one complete part file."""
-        self._last_flush = time.monotonic()
-        if not self._buffer:
-            return
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        table = pa.Table.from_pylist(self._buffer, schema=schema())
-        part = self.parts_dir / f"part-{self._n_parts:06d}.parquet"
-        tmp = part.with_suffix(".tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, part)
-        self._n_parts += 1
-        self._buffer.clear()
+        """Rewrite the file(s) now if rows came since the last rewrite."""
+        with self._lock:
+            if self._pending:
+                self._rewrite()
 
     def close(self) -> Path:
-        """Flush, merge the parts into ``path`` and remove them; idempotent."""
+        """Stop the timer and write the file(s) a last time; idempotent."""
         if not self._closed:
-            self.flush()
             self._closed = True
-            finalize(self.path)
+            self._stop.set()
+            if self._thread is not None:
+                self._thread.join()
+            with self._lock:
+                self._rewrite()
         return self.path
+
+    def _due(self) -> bool:
+        return (self.config.flush_seconds > 0 and self._since is not None
+                and time.monotonic() - self._since >= self.config.flush_seconds)
+
+    def _tick(self) -> None:
+        """The timer: rewrite when rows have waited ``flush_seconds`` (the main thread may be
+        blocked waiting on a worker)."""
+        step = min(1.0, max(0.05, self.config.flush_seconds / 4))
+        while not self._stop.wait(step):
+            with self._lock:
+                if self._pending and self._due():
+                    self._rewrite()
+
+    def _rewrite(self) -> None:
+        """Every path rewritten atomically with all the rows (the lock held)."""
+        import pyarrow as pa
+
+        table = pa.Table.from_pylist(self._rows + self._extra, schema=schema())
+        for p in self.paths:
+            write_table(table, p)
+        self._pending, self._since = 0, None
 
     def __enter__(self) -> "SubmissionWriter":
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is not None:
-            log.error("finalising %s with the %d rows made before: %s", self.path, self._n_rows, exc_type.__name__)
+            log.error("writing %s with the %d rows made before: %s", self.path, self._n_rows, exc_type.__name__)
         self.close()
-
-
-def parts_dir(path: str | Path) -> Path:
-    """Where the writer of ``path`` keeps its part files."""
-    path = Path(path)
-    return path.with_name(path.name + PARTS_SUFFIX)
-
-
-def _read_parts(folder: Path):
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    tables = [pq.read_table(p) for p in sorted(folder.glob("part-*.parquet"))]
-    if not tables:
-        return pa.Table.from_pylist([], schema=schema())
-    return pa.concat_tables(tables)
-
-
-def finalize(path: str | Path) -> Path:
-    """Merge the part files of ``path`` into ``path`` (atomically) and remove them."""
-    path = Path(path)
-    folder = parts_dir(path)
-    if not folder.exists():
-        raise FileNotFoundError(f"no parts to finalise for {path}")
-    write_table(_read_parts(folder), path)
-    shutil.rmtree(folder)
-    return path
 
 
 def write_table(table, path: str | Path) -> Path:
@@ -209,14 +249,11 @@ def write_submission(rows: Iterable[Mapping[str, Any]], path: str | Path) -> Pat
 # --------------------------------------------------------------------------- reader
 
 def read_table(path: str | Path):
-    """The submission at ``path`` as a pyarrow table; falls back to its parts if unfinished."""
+    """The submission at ``path`` as a pyarrow table."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     path = Path(path)
-    if not path.exists() and parts_dir(path).exists():
-        log.warning("%s was not finalised; reading its parts", path)
-        return _read_parts(parts_dir(path))
     if path.suffix.lower() == ".json":
         return pa.Table.from_pylist(json.loads(path.read_text()), schema=schema())
     return pq.read_table(path)

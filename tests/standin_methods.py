@@ -3,7 +3,9 @@
 - ``standin-gt``: the scene's GT (HSS 1); ``standin-shifted``: GT moved 0.3 m (HSS < 1);
 - ``standin-empty``: no edges; ``standin-raise``: raises; ``standin-crash``: kills its worker
   process on scenes whose order_id ends in "2"; ``standin-hang``: sleeps 60 s;
-- ``standin-slow``: GT after ``SLOW_SECONDS``; ``standin-slow2``: the same (a slow fallback).
+- ``standin-slow``: GT after ``SLOW_SECONDS``; ``standin-slow2``: the same (a slow fallback);
+- ``standin-slow-points``: after ``SLOW_SECONDS``, the edge between the first two COLMAP points
+  (no GT needed: test data has none).
 """
 from __future__ import annotations
 
@@ -60,10 +62,15 @@ def _slow(scene: Scene) -> Wireframe:
     return _gt(scene)
 
 
+def _slow_points(scene: Scene) -> Wireframe:
+    time.sleep(SLOW_SECONDS)
+    return Wireframe(scene.points.xyz[:2].astype(np.float64), np.array([[0, 1]]))
+
+
 STANDINS = {
     "standin-gt": _gt, "standin-shifted": _shifted, "standin-empty": lambda s: Wireframe(np.zeros((0, 3)), np.zeros((0, 2))),
     "standin-raise": _raise, "standin-crash": _crash, "standin-hang": _hang,
-    "standin-slow": _slow, "standin-slow2": _slow,
+    "standin-slow": _slow, "standin-slow2": _slow, "standin-slow-points": _slow_points,
 }
 for _name, _fn in STANDINS.items():
     register(_name)(lambda fn=_fn: _Standin(fn))

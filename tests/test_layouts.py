@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import io
+import itertools
 import json
 import subprocess
 import sys
@@ -297,3 +298,93 @@ def test_script_says_at_once_when_samples_cannot_be_read(tmp_path):
     assert f"python -m s23dr.data inspect {tmp_path / 'odd'} --n 3" in proc.stderr
     assert "3 of 3 samples could not be read" in proc.stderr
     assert (tmp_path / "sub.parquet").is_file()  # the rows are still written
+
+
+# --------------------------------------------------------------------------- the first pass
+
+@pytest.mark.parametrize("name", list(LAYOUTS))
+def test_the_first_pass_gives_the_order_ids_the_readers_give(tmp_path, name):
+    """``order_ids`` (tar headers and small members only) names every sample as the readers do,
+    a sample that cannot be decoded included (its order_id still from its JSON or order_id.txt)."""
+    layout = LAYOUTS[name]
+    broken = sample_members(rows()[1], layout)
+    bad = next(k for k in broken if k.startswith("gestalt"))
+    broken[bad] = broken[bad][:40]
+    samples = [(f"sample{i:03d}", sample_members(r, layout)) for i, r in enumerate(rows())]
+    samples.insert(1, ("sample-x", broken))
+    shard = write_tar(tmp_path / "shards" / "x-000.tar", samples)
+    write_tar(tmp_path / "shards" / "x-001.tar", [("dir/only", sample_members(rows()[0], layout))])
+    read = [r["order_id"] for r in data.iter_rows(shard.parent)]
+    assert data.ERROR_KEY in list(data.iter_rows(shard))[1]
+    assert data.order_ids(shard.parent) == read
+    assert read[:3] == [rows()[0]["order_id"], rows()[1]["order_id"], rows()[1]["order_id"]]
+
+
+@functools.lru_cache(maxsize=None)
+def rows2025() -> tuple[dict, ...]:
+    """Rows of one variant (a parquet repo has one schema)."""
+    return rows()[0], tiny_row("2025", seed=13, n_points=120)
+
+
+def test_the_first_pass_over_parquet_reads_the_order_id_column(tmp_path):
+    from hubstandin import make_parquet_repo
+
+    make_parquet_repo(tmp_path / "repo", {"test": list(rows2025())})
+    src = tmp_path / "repo" / "data"
+    assert data.order_ids(src) == [r["order_id"] for r in data.iter_rows(src)] == [r["order_id"] for r in rows2025()]
+
+
+# --------------------------------------------------------------------------- members by content
+
+#: member names that say nothing of what they hold
+OPAQUE = ("seg2d", "sem", "dmap")
+
+
+def _opaque_members(row: dict, names: dict[str, str]) -> dict[str, bytes]:
+    """``row``'s members with the image fields under the names ``names`` gives them (field -> name)."""
+    out = {}
+    for k, v in sample_members(row, Layout(view=".{id}")).items():
+        field, dot, rest = k.partition(".")
+        out[names.get(field, field) + dot + rest] = v
+    return out
+
+
+@pytest.mark.parametrize("fields", list(itertools.permutations(data.IMAGE_FIELDS)), ids="-".join)
+def test_inspect_suggests_image_members_by_their_content(tmp_path, capsys, monkeypatch, fields):
+    """KEY.seg2d.ID.png, KEY.sem.ID.png, KEY.dmap.ID.png hold gestalt / ade / depth in every
+    assignment: the suggestion comes from the pixels (16-bit single channel: depth; the colours'
+    palette: Gestalt or ADE20K), not the names (which get only one of the six right); with it
+    the rows read are the parquet rows."""
+    from hubstandin import make_parquet_repo
+
+    names = dict(zip(fields, OPAQUE))  # field -> opaque name
+    shard = write_tar(tmp_path / "odd" / "x-000.tar",
+                      [(r["order_id"], _opaque_members(r, names)) for r in rows2025()])
+    monkeypatch.delenv(data.MEMBERS_ENV, raising=False)
+    assert data_main(["inspect", str(shard), "--n", "1"]) == 1
+    out = capsys.readouterr().out
+    assert "MISSING fields the Scene needs: gestalt, ade, depth" in out
+    want = ",".join(f"{names[f]}={f}" for f in data.IMAGE_FIELDS)
+    assert f"try: --members '{want}'" in out, out
+
+    make_parquet_repo(tmp_path / "repo", {"test": list(rows2025())})
+    monkeypatch.setenv(data.MEMBERS_ENV, want)
+    got = list(data.iter_rows(shard))
+    expected = list(data.iter_rows(tmp_path / "repo" / "data"))
+    assert len(got) == len(expected) == len(rows2025())
+    for a, b in zip(expected, got):
+        assert_same_row(a, b)
+
+
+def test_image_kind_reads_depth_and_both_palettes():
+    from s23dr.data.imagekind import image_kind
+
+    r = rows()[0]
+    assert [image_kind(_png(r[f][0])) for f in data.IMAGE_FIELDS] == list(data.IMAGE_FIELDS)
+    assert image_kind(_npy(np.asarray(r["depth"][0], np.float32) / 1000)) == "depth"  # metres as .npy
+    jpeg = io.BytesIO()
+    r["gestalt"][0].convert("RGB").save(jpeg, format="JPEG", quality=90)
+    assert image_kind(jpeg.getvalue()) == "gestalt"  # lossy colours still fall in the palette
+    photo = np.random.default_rng(0).integers(0, 256, size=(36, 48, 3), dtype=np.uint8)
+    assert image_kind(_png(Image.fromarray(photo))) is None
+    assert image_kind(_png(Image.fromarray(photo[..., 0]))) is None  # 8-bit grey: nothing known

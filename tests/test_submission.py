@@ -1,9 +1,10 @@
-"""Submission rows and files: round trips, the empty solution, rows kept after a crash."""
+"""Submission rows and files: round trips, the empty solution, a file complete on disk at every moment."""
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 
 from s23dr.sample import Wireframe
 from s23dr.submission import (
-    COLUMNS, SubmissionWriter, WriterConfig, convert, empty_row, finalize, parts_dir, read_rows,
+    COLUMNS, FLUSH_ROWS_ENV, FLUSH_SECONDS_ENV, SubmissionWriter, WriterConfig, convert, empty_row, read_rows,
     read_submission, submission_row, write_submission,
 )
 
@@ -41,7 +42,7 @@ def test_round_trip_keeps_order_and_values(tmp_path, suffix):
         np.testing.assert_array_equal(wf.vertices, want.vertices)
         np.testing.assert_array_equal(wf.edges, want.edges)
         np.testing.assert_array_equal(wf.classes, want.classes)
-    assert not parts_dir(path).exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"submission{suffix}"]  # no temporary left
 
 
 def test_parquet_schema_and_json_conversion(tmp_path):
@@ -71,30 +72,81 @@ def test_writer_keeps_rows_written_before_an_exception(tmp_path):
     assert [r["order_id"] for r in read_rows(path)] == [f"scene{k:03d}" for k in range(5)]
 
 
-def test_rows_flushed_before_a_hard_crash_survive(tmp_path):
-    """A process killed mid-way (no close, no finally) leaves valid parts; they are recovered."""
+def _ids(path) -> list[str]:
+    return [r["order_id"] for r in read_rows(path)]
+
+
+def test_the_file_holds_every_row_from_the_start_and_fills_in_order(tmp_path):
+    """Given the order_ids, the file is whole before any row is written; each flush rewrites it
+    with the rows so far in their slots, the rest the empty solution; copies follow it."""
+    path, copy = tmp_path / "submission.parquet", tmp_path / "submission.json"
+    ids = [f"scene{k:03d}" for k in range(5)]
+    rows = _rows(5)
+    with SubmissionWriter(path, WriterConfig(flush_rows=2, flush_seconds=0), ids, copies=[path, copy]) as writer:
+        for p in (path, copy):
+            assert read_rows(p) == [empty_row(i) for i in ids]
+        writer.write(rows[0])
+        assert read_rows(path)[0] == empty_row(ids[0])  # pending: 1 < flush_rows
+        writer.write(rows[1])
+        for p in (path, copy):
+            got = read_rows(p)
+            assert _ids(p) == ids and got[:2] == rows[:2]
+            assert got[2:] == [empty_row(i) for i in ids[2:]]
+        writer.write(submission_row("stray", _wf(9)))  # not in the first pass: appended
+        writer.write(rows[2])
+        assert _ids(path) == ids + ["stray"]
+    assert _ids(path) == _ids(copy) == ids + ["stray"]
+    assert read_rows(path)[3:5] == [empty_row(i) for i in ids[3:]]
+    assert writer.n_rows == 4 and writer.n_file_rows == 6
+
+
+def test_duplicate_order_ids_fill_their_slots_in_turn(tmp_path):
+    path = tmp_path / "submission.parquet"
+    with SubmissionWriter(path, WriterConfig(flush_rows=1), ["a", "b", "a"]) as writer:
+        writer.write_wireframe("a", _wf(1))
+        writer.write_wireframe("b", _wf(2))
+    got = read_submission(path)  # the last duplicate wins there, so read the rows
+    rows = read_rows(path)
+    assert [r["order_id"] for r in rows] == ["a", "b", "a"]
+    assert len(rows[0]["wf_vertices"]) == len(_wf(1).vertices) and rows[2] == empty_row("a")
+    assert set(got) == {"a", "b"}
+
+
+def test_rows_wait_at_most_flush_seconds_even_when_no_row_follows(tmp_path):
+    """The timer rewrites the file while the writing thread is blocked (a hung worker)."""
+    path = tmp_path / "submission.parquet"
+    with SubmissionWriter(path, WriterConfig(flush_rows=100, flush_seconds=0.2), ["a", "b"]) as writer:
+        writer.write_wireframe("a", _wf(1))
+        deadline = time.monotonic() + 10
+        while read_rows(path)[0] == empty_row("a") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert read_rows(path)[0] != empty_row("a")
+        assert read_rows(path)[1] == empty_row("b")
+
+
+def test_a_hard_kill_leaves_a_whole_file_with_the_rows_flushed(tmp_path):
+    """A process killed mid-way (no close, no finally) leaves a complete, readable file."""
     path = tmp_path / "submission.parquet"
     code = (
         "import os, sys\n"
         "from s23dr.sample import Wireframe\n"
         "from s23dr.submission import SubmissionWriter, WriterConfig\n"
-        f"w = SubmissionWriter({str(path)!r}, WriterConfig(flush_rows=2))\n"
+        f"w = SubmissionWriter({str(path)!r}, WriterConfig(flush_rows=2, flush_seconds=0), [f's{{k}}' for k in range(6)])\n"
         "for k in range(5):\n"
-        "    w.write_wireframe(f's{k}', Wireframe.empty())\n"
+        "    w.write_wireframe(f's{k}', Wireframe(Wireframe.empty().vertices + 1, Wireframe.empty().edges))\n"
         "os._exit(9)\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 9, proc.stderr
-    assert not path.exists()
-    assert list(read_submission(path)) == ["s0", "s1", "s2", "s3"]  # the 5th was still buffered
-    finalize(path)
-    assert [r["order_id"] for r in read_rows(path)] == ["s0", "s1", "s2", "s3"]
-    assert not parts_dir(path).exists()
+    rows = read_rows(path)
+    assert [r["order_id"] for r in rows] == [f"s{k}" for k in range(6)]
+    assert [r["wf_vertices"][0] for r in rows] == [[1.0] * 3] * 4 + [[0.0] * 3] * 2  # the 5th was pending
 
 
-def test_a_new_writer_removes_stale_parts(tmp_path):
-    path = tmp_path / "submission.parquet"
-    w = SubmissionWriter(path, WriterConfig(flush_rows=1))
-    w.write(empty_row("old"))  # never closed
-    write_submission([empty_row("new")], path)
-    assert list(read_submission(path)) == ["new"]
+def test_flush_settings_from_the_environment(monkeypatch):
+    monkeypatch.setenv(FLUSH_ROWS_ENV, "1")
+    monkeypatch.setenv(FLUSH_SECONDS_ENV, "0.5")
+    assert WriterConfig.from_env() == WriterConfig(1, 0.5)
+    monkeypatch.delenv(FLUSH_ROWS_ENV)
+    monkeypatch.delenv(FLUSH_SECONDS_ENV)
+    assert WriterConfig.from_env() == WriterConfig()

@@ -14,6 +14,7 @@ The package, one module a concern:
 - ``names``    what a member's name stands for (field, view, extension; ``--members``);
 - ``members``  one sample's members (tar members or hub columns) -> one canonical row;
 - ``shards``   tar shards through ``webdataset``, parquet through ``pyarrow``;
+- ``firstpass`` the order_ids of a local source, from the tar headers and small members only;
 - ``hub``      hub ids: plain data repos via ``datasets``, loading-script repos via their files;
 - ``writer``   canonical rows -> our own tar layout;
 - ``inspect``  what each member of the first samples became (``python -m s23dr.data inspect``);
@@ -30,6 +31,7 @@ from itertools import islice
 from typing import Any, Iterator
 
 from ..depth import DEPTH_UNIT_ENV
+from .firstpass import order_ids
 from .members import ERROR_KEY, ERROR_ROW_FIELDS, canonical_row, decode_sample, error_row, map_sample
 from .names import (COLMAP_FIELDS, FLOAT32_FIELDS, IMAGE_FIELDS, MEMBERS_ENV, REQUIRED_FIELDS, DataError,
                     check_members)
@@ -45,8 +47,8 @@ __all__ = [
     "IMAGE_FIELDS", "MEMBERS_ENV", "REQUIRED_FIELDS", "SHARD_SUFFIXES", "DataError", "Source", "add_members_arg",
     "add_source_args",
     "canonical_row", "canonical_split", "count", "decode_sample", "encode_sample", "error_row", "iter_rows",
-    "list_shards", "load", "map_sample", "part_of", "read_shard", "resolve", "row_at", "source_options", "split_of",
-    "write_shards",
+    "list_shards", "load", "map_sample", "order_ids", "part_of", "read_shard", "resolve", "row_at", "source_options",
+    "split_of", "write_shards",
 ]
 
 

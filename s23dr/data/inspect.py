@@ -16,7 +16,7 @@ import zipfile
 from collections import Counter
 from dataclasses import dataclass, field
 from itertools import islice
-from typing import Any, Iterator
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
@@ -159,7 +159,7 @@ def inspect_sample(raw: RawSample) -> SampleReport:
     if rep.missing:
         out.append(f"  MISSING fields the Scene needs: {', '.join(rep.missing)}")
         rep.suggestion = suggest_members(rep.unused + [m for m in mapped.unmapped] if raw.kind == "tar" else [],
-                                         rep.missing)
+                                         rep.missing, raw.members)
         if rep.suggestion:
             out.append(f"  try: --members '{rep.suggestion}'  (or {MEMBERS_ENV}; see docs/data_layouts.md)")
     out.extend(_decoded(row, depth))
@@ -181,25 +181,37 @@ _IMAGE_LIKE = IMAGE_FIELDS
 _ARRAY_LIKE = ("K", "R", "t")
 
 
-def suggest_members(candidates: list[Member], missing: list[str]) -> str | None:
+def suggest_members(candidates: list[Member], missing: list[str],
+                    contents: Mapping[str, Any] | None = None) -> str | None:
     """A ``--members`` value mapping members of no HoHo meaning to the missing fields they may be:
     a per-view image member for an image field, an array member for a camera field, a bare or
-    ``.zip`` member for the COLMAP model. Where several fit, the name most like the field's wins
-    (``dmap`` -> depth); a name holding ``cm`` / ``mm`` gives depth that unit. None when nothing fits."""
+    ``.zip`` member for the COLMAP model. An image member whose pixels say what it is
+    (``imagekind``: one channel of more than 8 bits is depth, the Gestalt and ADE20K palettes
+    are known) stands for that field only; ``contents`` gives the members' bytes by suffix.
+    Among the rest that fit, the name most like the field's wins (``dmap`` -> depth); a name
+    holding ``cm`` / ``mm`` gives depth that unit. None when nothing fits."""
     import difflib
 
-    def fits(m: Member, want: str) -> bool:
+    by_name: dict[str, list[Member]] = {}
+    for m in candidates:
+        by_name.setdefault(m.name or m.field or m.suffix.split(".")[0], []).append(m)
+    kinds = {n: _content_kind(ms, contents) for n, ms in by_name.items()}
+
+    def fits(n: str, want: str) -> bool:
+        m = by_name[n][0]
         if want in _IMAGE_LIKE:
-            return m.ext in IMAGE_EXTS or (m.ext == "npy" and m.view is not None)
+            return (m.ext in IMAGE_EXTS or (m.ext == "npy" and m.view is not None)) and kinds[n] in (None, want)
+        if kinds[n] is not None:  # an image of known kind is no camera or COLMAP field
+            return False
         if want in _ARRAY_LIKE:
             return m.ext in ("npy", "json", "txt")
         return m.ext in (None, "zip", "bin")
 
     wanted = [f.split(" or ")[0] for f in missing]  # "colmap_binary or colmap": a zip, binary first
-    names = {(m.name or m.field or m.suffix.split(".")[0]): m for m in candidates}
     entries, used = [], set()
     for want in wanted:
-        fit = [n for n, m in names.items() if n not in used and fits(m, want)]
+        fit = [n for n in by_name if n not in used and fits(n, want)]
+        fit = [n for n in fit if kinds[n] == want] or fit
         if not fit:
             continue
         best = max(fit, key=lambda n: difflib.SequenceMatcher(None, n.lower(), want.lower()).ratio())
@@ -207,6 +219,19 @@ def suggest_members(candidates: list[Member], missing: list[str]) -> str | None:
         unit = next((u for u in ("cm", "mm") if u in best.lower()), None) if want == "depth" else None
         entries.append(f"{best}={want}" + (f":{unit}" if unit else ""))
     return ",".join(entries) or None
+
+
+def _content_kind(members: list[Member], contents: Mapping[str, Any] | None, views: int = 3) -> str | None:
+    """What the first ``views`` image members of one name hold, by their pixels (the most common
+    answer), or None where the bytes are not given or say nothing."""
+    if not contents:
+        return None
+    from .imagekind import image_kind
+
+    found = Counter(k for m in members[:views]
+                    if (m.ext in IMAGE_EXTS or m.ext == "npy") and m.suffix in contents
+                    and (k := image_kind(contents[m.suffix])) is not None)
+    return found.most_common(1)[0][0] if found else None
 
 
 def _size(value: Any) -> str:

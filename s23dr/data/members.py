@@ -237,11 +237,19 @@ def decode_sample(key: str, members: Mapping[str, Any], where: str = "<sample>",
 
 def error_row(key: str, members: Mapping[str, Any], problem: str) -> dict:
     """The row standing for a sample that cannot be decoded: ``{"order_id", "__error__"}``
-    (plus the GT fields of its JSON member when that decodes); logs ``problem``."""
+    (plus the GT fields of its JSON member when that decodes); logs ``problem``. The order_id
+    is the one a good sample would get: the first member in suffix order that gives one (an
+    object of fields or an ``order_id`` member), else the key (``order_ids`` reads it so)."""
     row: dict[str, Any] = {}
     names = member_names()
     for suffix in sorted(members):  # the JSON or npz objects (wireframe.npz) that decode
         m = parse_member(suffix, names)
+        if m.field == "order_id" and m.view is None and m.problem is None and "order_id" not in row:
+            try:
+                row["order_id"] = _decode(members[suffix], m.ext, "order_id")
+            except Exception:
+                pass
+            continue
         if m.field != "__meta__":
             continue
         try:

@@ -36,6 +36,25 @@ def _wanted(name: str) -> bool:
     return "." in base and not base.startswith((".", "_"))
 
 
+def sample_key(name: str) -> tuple[str, str] | None:
+    """``(key, suffix)`` of a tar member name as ``webdataset`` groups it (the folder and the
+    basename up to its first dot; the rest), or None for a member the readers skip."""
+    if not _wanted(name):
+        return None
+    folder, base = os.path.split(name)
+    stem, suffix = base.split(".", 1)
+    return (f"{folder}/{stem}" if folder else stem), suffix
+
+
+def tar_headers(path: str | os.PathLike) -> Iterator[tuple[tarfile.TarFile, tarfile.TarInfo, str, str]]:
+    """``(tar, info, key, suffix)`` of every member the readers keep, from the headers alone
+    (an uncompressed tar is read by seeking past the data; ``tar`` can read a member's bytes)."""
+    with tarfile.open(path, mode="r:*") as tar:
+        while (info := tar.next()) is not None:
+            if info.isfile() and (named := sample_key(info.name)) is not None:
+                yield tar, info, *named
+
+
 def tar_samples(fileobj: IO[bytes], where: str) -> Iterator[tuple[str, dict[str, bytes], str | None]]:
     """``(key, {member suffix: bytes}, problem)`` of each sample of a tar stream, undecoded.
 
@@ -121,12 +140,7 @@ def count_file(path: Path) -> int:
 
         return pq.ParquetFile(path).metadata.num_rows
     n, key = 0, None
-    with tarfile.open(path, mode="r:*") as tar:
-        while (info := tar.next()) is not None:
-            if not info.isfile() or not _wanted(info.name):
-                continue
-            folder, base = os.path.split(info.name)
-            k = f"{folder}/{base.split('.', 1)[0]}" if folder else base.split(".", 1)[0]
-            if k != key:
-                key, n = k, n + 1
+    for _, _, k, _ in tar_headers(path):
+        if k != key:
+            key, n = k, n + 1
     return n
