@@ -394,8 +394,8 @@ def run(plan: Plan):
     watch.finish()
     log.info("wrote %d rows (%d predicted) to %s", writer.n_file_rows, writer.n_rows, ", ".join(map(str, plan.outputs)))
     if summary.data_error:
-        log.error("the data stopped early (%s): the submission misses the samples after row %d",
-                  summary.data_error, summary.n)
+        log.error("the data stopped early (%s): the samples after row %d %s", summary.data_error, summary.n,
+                  "keep the empty solution" if ids is not None else "are missing from the submission")
     if watch.mostly_unreadable:
         log.error("%d of %d samples could not be read (empty rows written); run `%s`", watch.unreadable, watch.n,
                   inspect_command(plan))
@@ -420,8 +420,8 @@ def first_pass(plan: Plan) -> list[str] | None:
         log.info("%s is a hub id: the submission grows as rows are predicted", plan.source)
         return None
     ids = ids[:plan.limit] if plan.limit is not None else ids
-    log.info("%s: %d samples (first pass in %.2f s); the submission starts as their empty rows", plan.source,
-             len(ids), time.monotonic() - t0)
+    log.info("%d samples in %s (first pass in %.2f s): the submission starts as their empty rows", len(ids),
+             plan.source, time.monotonic() - t0)
     return ids
 
 
@@ -552,7 +552,7 @@ def print_table(summary, method: str) -> None:
 
 
 def _terminate(signum: int, _frame: Any) -> None:
-    raise SystemExit(128 + signum)  # unwinds through the writer, which finalises the file
+    raise SystemExit(128 + signum)  # unwinds through the writer, which writes the file a last time
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -385,6 +385,11 @@ def test_image_kind_reads_depth_and_both_palettes():
     jpeg = io.BytesIO()
     r["gestalt"][0].convert("RGB").save(jpeg, format="JPEG", quality=90)
     assert image_kind(jpeg.getvalue()) == "gestalt"  # lossy colours still fall in the palette
+    from s23dr.colors import ADE, ADE20K
+
+    rest = [c for k, c in ADE20K.items() if k not in ADE]  # classes our generator never draws
+    blocks = np.repeat(np.array(rest[:24], np.uint8).reshape(4, 6, 3), 9, axis=0).repeat(8, axis=1)
+    assert image_kind(_png(Image.fromarray(blocks))) == "ade"  # any of the 150 classes counts
     photo = np.random.default_rng(0).integers(0, 256, size=(36, 48, 3), dtype=np.uint8)
     assert image_kind(_png(Image.fromarray(photo))) is None
     assert image_kind(_png(Image.fromarray(photo[..., 0]))) is None  # 8-bit grey: nothing known

@@ -119,7 +119,7 @@ def test_competition_mode_reads_public_then_private_and_writes_every_filename(tm
     js = json.loads((out_dir / "submission.json").read_text())
     assert [r["order_id"] for r in js] == want
     assert "hf_secret" not in proc.stderr
-    assert not list(out_dir.glob("*.parts"))
+    assert sorted(p.name for p in out_dir.iterdir()) == ["submission.json", "submission.parquet"]  # no temporary
 
 
 def test_competition_mode_without_data_fails_clearly(tmp_path):

@@ -5,11 +5,11 @@
 
 - one channel of more than 8 bits (a 16-bit PNG, a 32-bit integer or float image or array)
   is depth;
-- a colour image is the segmentation whose palette (``s23dr.colors``) holds most of its
-  pixels: each distinct colour counts for the palette with the nearest entry, when that
-  entry is within ``KindConfig.tolerance`` (a lossy JPEG shifts colours a little). The
-  palettes' closest pair, Gestalt "unknown" (127, 127, 127) and ADE "wall" (120, 120, 120),
-  are 12.1 apart, so the nearest entry decides between them.
+- a colour image is the segmentation whose palette (``s23dr.colors``: Gestalt's 28 classes,
+  all 150 of ADE20K) holds most of its pixels: each distinct colour counts for the palette
+  with the nearest entry, when that entry is within ``KindConfig.tolerance`` (a lossy JPEG
+  shifts colours a little). The palettes' closest pairs (Gestalt "soffit" and ADE "car",
+  3.6 apart; "unknown" and "wall", 12.1) are decided by the nearest entry.
 
 Anything else (an 8-bit grey image, a photograph, colours of neither palette) is None.
 """
@@ -21,7 +21,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..colors import ADE, GESTALT
+from ..colors import ADE20K, GESTALT
 
 #: the kinds, as the canonical fields they are
 KINDS: tuple[str, ...] = ("gestalt", "ade", "depth")
@@ -59,7 +59,7 @@ def palette_fractions(rgb: np.ndarray, config: KindConfig = KindConfig()) -> dic
         flat = flat[:: int(np.ceil(len(flat) / config.max_pixels))]
     codes, counts = np.unique(flat.astype(np.int32) @ np.array([1 << 16, 1 << 8, 1]), return_counts=True)
     colours = np.stack([codes >> 16, (codes >> 8) & 255, codes & 255], axis=1)
-    palettes = {"gestalt": np.array(list(GESTALT.values()), float), "ade": np.array(list(ADE.values()), float)}
+    palettes = {"gestalt": np.array(list(GESTALT.values()), float), "ade": np.array(list(ADE20K.values()), float)}
     table = np.concatenate(list(palettes.values()))
     owner = np.repeat(np.arange(len(palettes)), [len(p) for p in palettes.values()])
     dist = np.linalg.norm(colours[:, None, :].astype(float) - table[None], axis=2)  # (colours, entries)
