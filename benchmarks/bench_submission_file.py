@@ -6,8 +6,8 @@
 - the first pass (``s23dr.data.order_ids``): seconds and the bytes it read (``/proc/self/io``
   ``rchar``) against the data's size, beside the header-only count (``s23dr.data.count``) and
   the per-sample cost of the decoding read (``iter_rows``, the first ``--read`` samples);
-- one rewrite of a file of ``--rows`` rows (``SubmissionWriter``), parquet and JSON, each row a
-  wireframe of ``--vertices`` vertices and ``--edges`` edges.
+- one rewrite of a file of ``--rows`` rows, all predicted (``SubmissionWriter.flush``), parquet
+  and JSON, each row a wireframe of ``--vertices`` vertices and ``--edges`` edges.
 """
 from __future__ import annotations
 
@@ -42,17 +42,20 @@ def _timed(fn):
 
 
 def _rewrite_seconds(suffix: str, n_rows: int, n_vertices: int, n_edges: int, repeats: int = 3) -> float:
-    """The median time of one rewrite of a full file (``flush_rows=1``: each write rewrites)."""
+    """The median time of one rewrite of a file whose rows are all predicted (the largest it gets)."""
     rng = np.random.default_rng(0)
     wf = Wireframe(rng.normal(size=(n_vertices, 3)), rng.integers(0, n_vertices, size=(n_edges, 2)))
     ids = [f"scene{k:06d}" for k in range(n_rows)]
     with tempfile.TemporaryDirectory() as tmp:
         times = []
-        with SubmissionWriter(Path(tmp) / f"submission{suffix}", WriterConfig(flush_rows=1, flush_seconds=0),
+        with SubmissionWriter(Path(tmp) / f"submission{suffix}", WriterConfig(flush_rows=n_rows + 1, flush_seconds=0),
                               ids) as writer:
-            for oid in ids[:repeats]:
-                t0 = time.perf_counter()
+            for oid in ids[:-repeats]:
                 writer.write_wireframe(oid, wf)
+            for oid in ids[-repeats:]:
+                writer.write_wireframe(oid, wf)
+                t0 = time.perf_counter()
+                writer.flush()
                 times.append(time.perf_counter() - t0)
     return float(np.median(times))
 

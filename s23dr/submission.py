@@ -118,10 +118,17 @@ class SubmissionWriter:
         self.config = config
         empty = empty_row("")
         self._rows: list[dict[str, Any]] = [{**empty, "order_id": str(oid)} for oid in order_ids or ()]
+        self._parquet = [p for p in self.paths if p.suffix.lower() != ".json"]
+        self._json = [p for p in self.paths if p.suffix.lower() == ".json"]
+        # a JSON file is rewritten from each row's text, made once: re-serialising every row at
+        # every rewrite costs seconds on a file of thousands
+        blank = _json_text(empty)[len('{"order_id": ""'):]  # the empty solution's text after its order_id
+        self._texts = [f'{{"order_id": {json.dumps(r["order_id"])}{blank}' for r in self._rows] if self._json else []
         self._slots: dict[str, deque[int]] = {}
         for i, row in enumerate(self._rows):
             self._slots.setdefault(row["order_id"], deque()).append(i)
         self._extra: list[dict[str, Any]] = []
+        self._extra_texts: list[str] = []
         self._n_rows = 0
         self._pending = 0  # rows written since the last rewrite
         self._since: float | None = None  # when the first of them came
@@ -157,13 +164,18 @@ class SubmissionWriter:
         with self._lock:
             slots = self._slots.get(row["order_id"])
             if slots:
-                self._rows[slots.popleft()] = row
+                i = slots.popleft()
+                self._rows[i] = row
+                if self._json:
+                    self._texts[i] = _json_text(row)
             else:
                 if self._rows and not self._warned:
                     self._warned = True
                     log.warning("%s: order_id %r is not among the %d of the first pass; appending it (and any "
                                 "other such) after them", self.path, row["order_id"], len(self._rows))
                 self._extra.append(row)
+                if self._json:
+                    self._extra_texts.append(_json_text(row))
             self._n_rows += 1
             self._pending += 1
             if self._since is None:
@@ -207,11 +219,16 @@ class SubmissionWriter:
 
     def _rewrite(self) -> None:
         """Every path rewritten atomically with all the rows (the lock held)."""
-        import pyarrow as pa
+        if self._parquet:
+            import pyarrow as pa
 
-        table = pa.Table.from_pylist(self._rows + self._extra, schema=schema())
-        for p in self.paths:
-            write_table(table, p)
+            table = pa.Table.from_pylist(self._rows + self._extra, schema=schema())
+            for p in self._parquet:
+                write_table(table, p)
+        if self._json:
+            text = "[" + ", ".join(self._texts + self._extra_texts) + "]"  # what json.dumps gives the list
+            for p in self._json:
+                _replace(p, lambda tmp: tmp.write_text(text))
         self._pending, self._since = 0, None
 
     def __enter__(self) -> "SubmissionWriter":
@@ -228,14 +245,26 @@ def write_table(table, path: str | Path) -> Path:
     import pyarrow.parquet as pq
 
     path = Path(path)
+    if path.suffix.lower() == ".json":
+        return _replace(path, lambda tmp: tmp.write_text(json.dumps(table.to_pylist())))
+    return _replace(path, lambda tmp: pq.write_table(table, tmp, row_group_size=1024))
+
+
+def _replace(path: Path, write) -> Path:
+    """``write(tmp)`` to a temporary name beside ``path``, then renamed over it: ``path`` is
+    always either the old file or the new one, whole."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    if path.suffix.lower() == ".json":
-        tmp.write_text(json.dumps(table.to_pylist()))
-    else:
-        pq.write_table(table, tmp, row_group_size=1024)
+    write(tmp)
     os.replace(tmp, path)
     return path
+
+
+def _json_text(row: Mapping[str, Any]) -> str:
+    """One row as the JSON file holds it: its values cast to the schema's types first."""
+    import pyarrow as pa
+
+    return json.dumps(pa.Table.from_pylist([row], schema=schema()).to_pylist()[0])
 
 
 def write_submission(rows: Iterable[Mapping[str, Any]], path: str | Path) -> Path:
