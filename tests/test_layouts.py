@@ -354,7 +354,7 @@ def test_inspect_suggests_image_members_by_their_content(tmp_path, capsys, monke
     """KEY.seg2d.ID.png, KEY.sem.ID.png, KEY.dmap.ID.png hold gestalt / ade / depth in every
     assignment: the suggestion comes from the pixels (16-bit single channel: depth; the colours'
     palette: Gestalt or ADE20K), not the names (which get only one of the six right); with it
-    the rows read are the parquet rows."""
+    the rows read are the parquet rows, and the baseline scores them the same."""
     from hubstandin import make_parquet_repo
 
     names = dict(zip(fields, OPAQUE))  # field -> opaque name
@@ -374,6 +374,21 @@ def test_inspect_suggests_image_members_by_their_content(tmp_path, capsys, monke
     assert len(got) == len(expected) == len(rows2025())
     for a, b in zip(expected, got):
         assert_same_row(a, b)
+    scores = _baseline_scores(got)
+    assert scores == _baseline_scores(expected) and any(h > 0 for h in scores), scores
+
+
+def _baseline_scores(rows_: list[dict]) -> list[float]:
+    """The baseline's HSS on each row, against the row's own GT."""
+    from s23dr.methods import get_method
+    from s23dr.metric import hss
+
+    method = get_method("baseline")
+    out = []
+    for r in rows_:
+        wf = method.predict(Scene.from_row(r))
+        out.append(hss(wf.vertices, wf.edges, r["wf_vertices"], r["wf_edges"]).hss)
+    return out
 
 
 def test_image_kind_reads_depth_and_both_palettes():
