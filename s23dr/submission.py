@@ -142,6 +142,11 @@ class SubmissionWriter:
             self._rewrite()
         self._thread: threading.Thread | None = None
         if config.flush_seconds > 0:
+            # the worker pool forks while the timer may be inside pyarrow: a fork waits for the
+            # rewrite to end, so no child inherits a lock held by it
+            if hasattr(os, "register_at_fork"):
+                lock = self._lock
+                os.register_at_fork(before=lock.acquire, after_in_parent=lock.release, after_in_child=lock.release)
             self._thread = threading.Thread(target=self._tick, name="submission-writer", daemon=True)
             self._thread.start()
 
