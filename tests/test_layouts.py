@@ -320,6 +320,26 @@ def test_the_first_pass_gives_the_order_ids_the_readers_give(tmp_path, name):
     assert read[:3] == [rows()[0]["order_id"], rows()[1]["order_id"], rows()[1]["order_id"]]
 
 
+@pytest.mark.skipif(not Path("/proc/self/io").exists(), reason="reads /proc/self/io (Linux)")
+def test_the_first_pass_reads_no_image(tmp_path):
+    """Over 8 samples of three 1 MB images and a small JSON member each, the first pass reads the
+    headers and the JSON only: its bytes read (``rchar``) stay under half of one image's."""
+    rng = np.random.default_rng(0)
+    samples = [(f"s{k}", {"json": json.dumps({"order_id": f"scene-{k}"}).encode(),
+                          **{f"{f}.0.png": rng.bytes(1 << 20) for f in ("gestalt", "ade", "depth")}})
+               for k in range(8)]
+    shard = write_tar(tmp_path / "x-000.tar", samples)
+
+    def rchar() -> int:
+        lines = Path("/proc/self/io").read_text().splitlines()
+        return int(next(ln for ln in lines if ln.startswith("rchar:")).split()[1])
+
+    data.order_ids(shard)  # imports, once
+    before = rchar()
+    assert data.order_ids(shard) == [f"scene-{k}" for k in range(8)]
+    assert rchar() - before < (1 << 20) // 2
+
+
 @functools.lru_cache(maxsize=None)
 def rows2025() -> tuple[dict, ...]:
     """Rows of one variant (a parquet repo has one schema)."""
