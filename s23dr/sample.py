@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
+from . import colmap
 from .arrays import unique_sorted
 from .depth import depth_mm
 from .geometry import Camera, up_from_cameras
@@ -163,7 +164,7 @@ def _scene_from_row(row: Mapping[str, Any]) -> Scene:
         variant, blob = "2026", row["colmap"]
     else:
         raise fail("no COLMAP model (neither 'colmap_binary' nor 'colmap')")
-    # the images decode in a thread while pycolmap reads the model (it holds the GIL, cv2's inflate does not)
+    # the images decode in a thread while the model is read (cv2's inflate releases the GIL)
     with ThreadPoolExecutor(1) as pool:
         decoding = pool.submit(_decode_files, [row["gestalt"], row["ade"], row["depth"]])
         try:
@@ -374,8 +375,21 @@ def _depth(img: Any, size: tuple[int, int]) -> np.ndarray:
 def read_colmap_zip(blob: bytes) -> tuple[dict[str, dict[str, Any]], Points]:
     """Read a zipped COLMAP model (binary or text) into per-image dicts and ``Points``.
 
-    Returns ``{image name: {"camera": Camera, "point_ids": (k,) int64}}`` and the point cloud.
+    Returns ``{image name: {"camera": Camera, "point_ids": (k,) int64}}`` and the point cloud, as
+    pycolmap reads them: with ``colmap.read_zip`` (numpy), or with pycolmap for a model that does
+    not cover (``colmap.Unsupported``).
     """
+    try:
+        model = colmap.read_zip(blob)
+    except colmap.Unsupported as exc:
+        log.debug("COLMAP model read with pycolmap: %s", exc)
+        return _read_colmap_pycolmap(blob)
+    images = {name: {"camera": cam, "point_ids": ids} for name, (cam, ids) in model.images.items()}
+    return images, _points(model.xyz, model.rgb, model.ids, images)
+
+
+def _read_colmap_pycolmap(blob: bytes) -> tuple[dict[str, dict[str, Any]], Points]:
+    """``read_colmap_zip`` through ``pycolmap.Reconstruction``."""
     import pycolmap
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -428,10 +442,16 @@ def _points_of(rec: Any, images: dict[str, dict[str, Any]] | None = None) -> Poi
     rgb = np.array([p.color for p in vals], dtype=np.uint8).reshape(n, 3)
     if images is None:
         track = np.fromiter((p.track.length() for p in vals), dtype=np.int64, count=n)
-    else:
-        obs = np.concatenate([im["point_ids"] for im in images.values()] + [np.zeros(0, np.int64)])
-        order = np.argsort(ids)
-        pos = np.clip(np.searchsorted(ids[order], obs), 0, max(n - 1, 0))
-        ok = ids[order][pos] == obs if n else np.zeros(0, bool)
-        track = np.bincount(order[pos[ok]], minlength=n).astype(np.int64)
+        return Points(xyz, rgb, ids, track)
+    return _points(xyz, rgb, ids, images)
+
+
+def _points(xyz: np.ndarray, rgb: np.ndarray, ids: np.ndarray, images: dict[str, dict[str, Any]]) -> Points:
+    """``Points`` with each point's track length counted from the images' observations."""
+    n = len(ids)
+    obs = np.concatenate([im["point_ids"] for im in images.values()] + [np.zeros(0, np.int64)])
+    order = np.argsort(ids)
+    pos = np.clip(np.searchsorted(ids[order], obs), 0, max(n - 1, 0))
+    ok = ids[order][pos] == obs if n else np.zeros(0, bool)
+    track = np.bincount(order[pos[ok]], minlength=n).astype(np.int64)
     return Points(xyz, rgb, ids, track)
