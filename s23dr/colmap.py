@@ -79,8 +79,9 @@ def hash_order(keys: np.ndarray) -> np.ndarray:
         seq = np.concatenate([order, np.arange(start, stop)])
         bucket = keys[seq] % buckets
         pos = np.arange(len(seq))
-        first = np.full(buckets, len(seq), dtype=np.int64)
-        np.minimum.at(first, bucket, pos)
+        first = np.zeros(buckets, dtype=np.int64)
+        used, first_pos = np.unique(bucket, return_index=True)
+        first[used] = first_pos
         order = seq[np.lexsort((-pos, -first[bucket]))]
         start = stop
     return order
