@@ -252,7 +252,7 @@ def _read_text(files: dict[str, bytes]) -> Model:
         if not line or line.startswith(b"#"):
             continue
         f = line.split()
-        if len(f) < 10 or k > len(lines):
+        if len(f) < 10 or k >= len(lines):
             raise Unsupported("an image line without its points line")
         pts = np.frombuffer(lines[k], dtype=np.uint8)
         k += 1
@@ -263,20 +263,26 @@ def _read_text(files: dict[str, bytes]) -> Model:
         rows.append((int(f[0]), f[9].decode(), int(f[8]), np.array([float(v) for v in f[1:5]]),
                      np.array([float(v) for v in f[5:8]]), obs[obs != -1]))
 
-    buf = np.frombuffer(files["points3D.txt"], dtype=np.uint8)
+    ids, xyz, rgb = _points_text(np.frombuffer(files["points3D.txt"], dtype=np.uint8))
+    return _finish(cams, rows, ids, xyz, rgb)
+
+
+def _points_text(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ids, xyz and rgb of the point lines of ``points3D.txt`` (``ID X Y Z R G B ERROR`` then the
+    track's ``IMAGE_ID POINT2D_IDX`` pairs), in file order."""
     s, e = _tokens(buf)
     line = np.searchsorted(np.flatnonzero(buf == 10), s)  # the line of each token
-    first = np.concatenate([[True], line[1:] != line[:-1]])
-    head = np.flatnonzero(first)
-    data = buf[s[head]] != ord("#")  # the lines that are not comments, by their first token
+    head = np.flatnonzero(np.concatenate([[True], line[1:] != line[:-1]]))[: len(s)]
     n_tok = np.diff(np.concatenate([head, [len(s)]]))
+    data = buf[s[head]] != ord("#")  # the lines that are not comments, by their first token
     head, n_tok = head[data], n_tok[data]
     if np.any(n_tok < 8) or np.any((n_tok - 8) % 2):
         raise Unsupported("a points3D line that is not id, xyz, rgb, error and (image, point) pairs")
+    xyz_tok, rgb_tok = np.add.outer(head, [1, 2, 3]).ravel(), np.add.outer(head, [4, 5, 6]).ravel()
     ids = _parse(buf, s[head], e[head], np.int64)
-    xyz = _parse(buf, s[np.add.outer(head, [1, 2, 3])].ravel(), e[np.add.outer(head, [1, 2, 3])].ravel(), np.float64)
-    rgb = _parse(buf, s[np.add.outer(head, [4, 5, 6])].ravel(), e[np.add.outer(head, [4, 5, 6])].ravel(), np.int64)
-    return _finish(cams, rows, ids, xyz.reshape(-1, 3), (rgb & 255).astype(np.uint8).reshape(-1, 3))
+    xyz = _parse(buf, s[xyz_tok], e[xyz_tok], np.float64).reshape(-1, 3)
+    rgb = (_parse(buf, s[rgb_tok], e[rgb_tok], np.int64) & 255).astype(np.uint8).reshape(-1, 3)
+    return ids, xyz, rgb
 
 
 def read_zip(blob: bytes) -> Model:

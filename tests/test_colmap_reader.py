@@ -137,3 +137,14 @@ def test_a_model_in_a_folder_of_the_zip_is_found(synth_row):
     blob = bytes(synth_row(11, "2025")["colmap_binary"])
     nested = _zip(_files(blob), folder="model/sparse/")
     assert list(colmap.read_zip(nested).images) == list(colmap.read_zip(blob).images)
+
+
+def test_a_text_model_without_points_reads_as_pycolmap(synth_row):
+    files = _files(bytes(synth_row(12, "2026")["colmap"]))
+    files["points3D.txt"] = b"# 3D point list with one line of data per point:\n"
+    blob = _zip(files)
+    model = colmap.read_zip(blob)
+    assert len(model.ids) == 0 and model.xyz.shape == (0, 3) and model.rgb.shape == (0, 3)
+    images, pts = sample.read_colmap_zip(blob)
+    ref_images, ref = sample._read_colmap_pycolmap(blob)
+    assert list(images) == list(ref_images) and len(pts) == len(ref) == 0
