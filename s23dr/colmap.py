@@ -222,13 +222,34 @@ def _parse(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, dtype: type) -
     width = int((ends - starts).max())
     if width > 40:
         raise Unsupported("a token longer than 40 characters")
-    idx = starts[:, None] + np.arange(width)
-    chars = buf[np.minimum(idx, len(buf) - 1)]
-    chars[idx >= ends[:, None]] = 0
+    rows = np.lib.stride_tricks.sliding_window_view(np.concatenate([buf, np.zeros(width, np.uint8)]), width)
+    chars = rows[starts]
+    chars[np.arange(width) >= (ends - starts)[:, None]] = 0
     try:
-        return np.ascontiguousarray(chars).view(f"S{width}").ravel().astype(dtype)
+        return chars.view(f"S{width}").ravel().astype(dtype)
     except ValueError as exc:
         raise Unsupported(f"a token is not a number: {exc}") from exc
+
+
+def _ints(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Tokens of an optional ``-`` and at most 18 decimal digits as int64, digit column by digit
+    column from the right."""
+    size = ends - starts
+    if len(size) == 0:
+        return np.zeros(0, dtype=np.int64)
+    if size.min() < 1 or size.max() > 18:
+        raise Unsupported("an integer token of more than 18 characters")
+    neg = buf[starts] == ord("-")
+    value = np.zeros(len(starts), dtype=np.int64)
+    bad = neg & (size == 1)
+    for k in range(int(size.max())):
+        on = k < size - neg
+        d = buf[np.maximum(ends - 1 - k, 0)].astype(np.int64) - ord("0")
+        bad |= on & ((d < 0) | (d > 9))
+        value += np.where(on, d, 0) * 10**k
+    if bad.any():
+        raise Unsupported("a token that is not an integer")
+    return np.where(neg, -value, value)
 
 
 def _lines(text: bytes) -> list[bytes]:
@@ -259,7 +280,7 @@ def _read_text(files: dict[str, bytes]) -> Model:
         s, e = _tokens(pts)
         if len(s) % 3:
             raise Unsupported("a points line whose tokens are not (x, y, id) triples")
-        obs = _parse(pts, s[2::3], e[2::3], np.int64)
+        obs = _ints(pts, s[2::3], e[2::3])
         rows.append((int(f[0]), f[9].decode(), int(f[8]), np.array([float(v) for v in f[1:5]]),
                      np.array([float(v) for v in f[5:8]]), obs[obs != -1]))
 
@@ -279,9 +300,9 @@ def _points_text(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if np.any(n_tok < 8) or np.any((n_tok - 8) % 2):
         raise Unsupported("a points3D line that is not id, xyz, rgb, error and (image, point) pairs")
     xyz_tok, rgb_tok = np.add.outer(head, [1, 2, 3]).ravel(), np.add.outer(head, [4, 5, 6]).ravel()
-    ids = _parse(buf, s[head], e[head], np.int64)
+    ids = _ints(buf, s[head], e[head])
     xyz = _parse(buf, s[xyz_tok], e[xyz_tok], np.float64).reshape(-1, 3)
-    rgb = (_parse(buf, s[rgb_tok], e[rgb_tok], np.int64) & 255).astype(np.uint8).reshape(-1, 3)
+    rgb = (_ints(buf, s[rgb_tok], e[rgb_tok]) & 255).astype(np.uint8).reshape(-1, 3)
     return ids, xyz, rgb
 
 

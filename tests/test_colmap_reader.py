@@ -148,3 +148,19 @@ def test_a_text_model_without_points_reads_as_pycolmap(synth_row):
     images, pts = sample.read_colmap_zip(blob)
     ref_images, ref = sample._read_colmap_pycolmap(blob)
     assert list(images) == list(ref_images) and len(pts) == len(ref) == 0
+
+
+def test_integer_and_float_tokens_parse_as_python_does():
+    rng = np.random.default_rng(4)
+    ints = [str(x) for x in rng.integers(-10**12, 10**12, 2000)] + ["-1", "0", "007", "-0", str(10**17)]
+    floats = [f"{x:.17g}" for x in rng.normal(0, 5, 2000)] + ["1e-05", "-0.0", "3", "2.5E+3"]
+    for tokens, parse, py in ((ints, colmap._ints, int), (floats, lambda b, s, e: colmap._parse(b, s, e, np.float64), float)):
+        buf = np.frombuffer(("  ".join(tokens) + "\r\n").encode(), np.uint8)
+        s, e = colmap._tokens(buf)
+        got = parse(buf, s, e)
+        want = np.array([py(t) for t in tokens])
+        assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    for bad in ("1.5", "-", "12a", "--1"):
+        buf = np.frombuffer(bad.encode(), np.uint8)
+        with pytest.raises(colmap.Unsupported):
+            colmap._ints(buf, *colmap._tokens(buf))
