@@ -4,7 +4,8 @@ level or inside a function).
 Modules: every module of ``s23dr`` and ``handcrafted_baseline`` imports only its own floor and the
 floors below it. The floors, lowest first:
 
-0. the foundations: ``colors``, ``geometry``, ``depth`` (the depth-unit rule), ``bootstrap``, the
+0. the foundations: ``colors``, ``geometry``, ``depth`` (the depth-unit rule), ``colmap`` (the COLMAP
+   model reader), ``bootstrap``, the
    entry contract (``entry``), the device and worker-pool rules (``device``, ``workers``);
 1. ``sample``: a canonical row -> ``Scene``;
 2. rows and scores: ``data`` (sources, members, readers, writer, inspect), ``metric`` /
@@ -29,7 +30,7 @@ from s23dr.submit.build import _imports
 ROOT = Path(__file__).resolve().parents[1]
 FLOORS: dict[str, int] = {
     "s23dr": 0, "s23dr.arrays": 0, "s23dr.colors": 0, "s23dr.geometry": 0, "s23dr.depth": 0, "s23dr.bootstrap": 0,
-    "s23dr.entry": 0, "s23dr.device": 0, "s23dr.workers": 0, "s23dr.provenance": 0,
+    "s23dr.entry": 0, "s23dr.device": 0, "s23dr.workers": 0, "s23dr.provenance": 0, "s23dr.colmap": 0,
     "s23dr.sample": 1,
     "s23dr.data": 2, "s23dr.metric": 2, "s23dr.prism_union": 2, "s23dr.edge_metrics": 2, "s23dr.submission": 2,
     "s23dr.synth": 3,
