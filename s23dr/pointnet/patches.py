@@ -160,7 +160,7 @@ class SceneContext:
         that labelled it (``view_pixels``)."""
         n = len(self.xyz)
         n_cls = len(GESTALT_NAMES)
-        votes = np.zeros(n * n_cls, dtype=np.int32)
+        keys = [np.zeros(0, dtype=np.int64)]  # (point, class) of every view's vote, counted once at the end
         house = np.zeros(n, dtype=np.int32)
         seen = np.zeros(n, dtype=np.int32)
         for vi, idx, px in self.view_pixels:
@@ -168,9 +168,10 @@ class SceneContext:
             g = gestalt_index(_pack(view.gestalt[px[:, 1], px[:, 0]]))
             a = _pack(view.ade[px[:, 1], px[:, 0]])
             good = g >= 0
-            votes += np.bincount(idx[good] * n_cls + g[good], minlength=n * n_cls).astype(np.int32)
+            keys.append(idx[good] * n_cls + g[good])
             house[idx] += np.isin(a, _HOUSE_KEYS)
             seen[idx] += 1
+        votes = np.bincount(np.concatenate(keys), minlength=n * n_cls).astype(np.int32)
         return votes.reshape(n, n_cls), house, seen
 
     @cached_property
