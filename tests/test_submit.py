@@ -1,9 +1,11 @@
-"""``python -m s23dr.submit build / check``: the lean repo, and the rehearsal of the leaderboard's
-run of it (the harness's ``LD_PRELOAD`` shim, a fresh ``HOME``, a bare interpreter that gets its
-packages from the repo's ``packages/`` only)."""
+"""``python -m s23dr.submit build / check / push``: the lean repo, and the rehearsal of the
+leaderboard's run of it (the runner's seccomp filter, or the ``LD_PRELOAD`` shim where it cannot
+be installed; the runner image's environment; a bare interpreter laid out as an image that gets
+the rest from the repo's ``packages/`` only)."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -13,7 +15,7 @@ import pytest
 
 from s23dr.data import write_shards
 from s23dr.submit.build import BuildError, build, entry_modules
-from s23dr.submit.check import CheckConfig, check
+from s23dr.submit.check import VARIANTS, CheckConfig, check
 
 REPO = Path(__file__).resolve().parents[1]
 #: the method the shipped weights/entry.json names: what the lean repo runs
@@ -103,7 +105,8 @@ def test_check_runs_the_lean_repo_as_the_harness_does(lean, data, tmp_path, vari
     rep = check(lean, str(data[variant]), CheckConfig(variant=variant, workdir=tmp_path / "w"))
     assert rep.ok, rep.text()
     text = rep.text()
-    assert "the harness's LD_PRELOAD shim" in text and "no connect() attempted" in text
+    assert "network: guard seccomp: the runner's seccomp filter, EPERM for connect 42" in text
+    assert "attempts are not counted under the seccomp filter" in text
     assert f"file: {name}, 4 rows, columns order_id, wf_vertices, wf_edges, wf_classifications" in text
     assert [r["part"] for r in rep.rows] == ["public", "public", "private", "private"]
     assert all(r["method"] == SHIPPED for r in rep.rows)
@@ -116,24 +119,45 @@ def test_check_runs_the_lean_repo_as_the_harness_does(lean, data, tmp_path, vari
     assert all(r.get("wf_vertices") is None for r in iter_rows(tmp_path / "w" / "data"))
 
 
+def _with_first(lean: Path, folder: Path, code: str) -> Path:
+    """A copy of the lean repo whose ``script.py`` runs ``code`` first in ``main``."""
+    shutil.copytree(lean, folder)
+    script = folder / "script.py"
+    head = "def main(argv: list[str] | None = None) -> int:\n"
+    assert head in script.read_text()
+    script.write_text(script.read_text().replace(head, head + code, 1))
+    return folder
+
+
 def test_check_finds_the_defects(lean, data, tmp_path):
     """A run past the time limit, and an entry that tries the network (a copy of the repo whose
-    script.py opens a socket first), under the shim and under the Python-level guard."""
+    script.py opens a socket first), under the shim and under the Python-level guard; under the
+    seccomp filter the same connect fails with EPERM, uncounted, as on the leaderboard."""
     slow = check(lean, str(data["2025"]), CheckConfig(time_limit=2, workdir=tmp_path / "slow"))
     assert not slow.ok and any("killed at the time limit (2 s)" in d for d in slow.defects)
     assert any("no submission file submission.parquet" in d for d in slow.defects)
-    chatty = tmp_path / "chatty"
-    shutil.copytree(lean, chatty)
-    script = chatty / "script.py"
-    script.write_text(script.read_text().replace(
-        "def main(argv: list[str] | None = None) -> int:\n",
-        "def main(argv: list[str] | None = None) -> int:\n"
+    chatty = _with_first(lean, tmp_path / "chatty", (
         "    import socket\n    try:\n        socket.create_connection(('127.0.0.1', 9), timeout=1)\n"
-        "    except OSError:\n        pass\n", 1))
-    for guard, says in (("shim", "LD_PRELOAD shim"), ("python", "Python-level guard")):
+        "    except OSError as exc:\n        print('connect:', exc)\n"))
+    for guard, says in (("shim", "guard shim: an LD_PRELOAD shim"), ("python", "guard python: a Python-level guard")):
         rep = check(chatty, str(data["2025"]), CheckConfig(limit=2, guard=guard, workdir=tmp_path / guard))
         assert says in rep.text()
         assert [d for d in rep.defects if "the entry tried to connect 1 times" in d], rep.text()
+    rep = check(chatty, str(data["2025"]), CheckConfig(limit=2, guard="seccomp", workdir=tmp_path / "seccomp"))
+    assert rep.ok and "guard seccomp" in rep.text(), rep.text()
+    assert "connect: [Errno 1] Operation not permitted" in (tmp_path / "seccomp" / "run.log").read_text()
+
+
+def test_a_worker_talking_over_a_socketpair_fails_under_seccomp_only(lean, data, tmp_path):
+    """What the shim lets through and the runner does not: a send on a socketpair (as a worker
+    pool's duplex pipe does). The rehearsal under the filter fails as the leaderboard would."""
+    talky = _with_first(lean, tmp_path / "talky", "    import socket\n    a, b = socket.socketpair()\n"
+                                                  "    a.sendall(b'job')\n    assert b.recv(3) == b'job'\n")
+    shim = check(talky, str(data["2025"]), CheckConfig(limit=1, guard="shim", workdir=tmp_path / "shim"))
+    assert shim.ok, shim.text()
+    filt = check(talky, str(data["2025"]), CheckConfig(limit=1, guard="seccomp", workdir=tmp_path / "seccomp"))
+    assert not filt.ok and "guard seccomp" in filt.text()
+    assert any("PermissionError: [Errno 1] Operation not permitted" in d for d in filt.defects), filt.defects
 
 
 def test_check_command_exits_1_on_a_defect(lean, data):
@@ -168,10 +192,11 @@ def test_wheels_make_the_repo_run_in_a_bare_interpreter(with_wheels, data, tmp_p
     wheels = {p.name.split("-")[0].lower() for p in (with_wheels / "packages").glob("*.whl")}
     assert {"pycolmap", "opencv_python_headless", "webdataset", "datasets", "safetensors", "scipy"} <= wheels
     assert "torch" not in wheels
-    rep = check(with_wheels, str(data[variant]), CheckConfig(variant=variant, bare=True, workdir=tmp_path / "w"))
+    rep = check(with_wheels, str(data[variant]), CheckConfig(variant=variant, bare=True, image="lean",
+                                                             guard="shim", workdir=tmp_path / "w"))
     assert rep.ok, rep.text()
     text = rep.text()
-    assert "a fresh bare environment" in text and "no connect() attempted" in text
+    assert "a fresh environment" in text and "image lean" in text and "no connect() attempted" in text
     installed = next(l for l in rep.lines if l.startswith("packages: installing"))
     assert "pycolmap" in installed and "(pip --no-index: no network)" in installed
     assert all(r["method"] == SHIPPED for r in rep.rows) and rep.scores["n"] == 4
@@ -182,9 +207,11 @@ def test_an_image_without_torch_runs_the_tuned_baseline(with_wheels, data, tmp_p
     """An interpreter without torch (the wheels hold none): every other package comes from
     packages/, the PointNet methods are unavailable, said in the log and as the report's one
     defect, and the entry writes the tuned baseline's wireframes instead of failing."""
-    from s23dr.submit.bare import BARE, fresh
+    from s23dr.submit.bare import fresh, lean
+    from s23dr.submit.image import Image
 
-    python = fresh(tmp_path, packages=tuple(p for p in BARE if p != "torch"))
+    no_torch = Image("lean-without-torch", None, tuple(p for p in lean().requirements if not p.startswith("torch")))
+    python = fresh(tmp_path, None, no_torch)
     rep = check(with_wheels, str(data["2025"]), CheckConfig(python=str(python), limit=2, workdir=tmp_path / "w"))
     (defect,) = rep.defects  # the run is sound, but the entry is not the one built: the report says so
     assert defect.startswith("missing packages: torch") and "the leaderboard image brings its own" in defect
@@ -210,6 +237,9 @@ def test_push_round_trips_through_the_hub(with_wheels, data, tmp_path):
                                "--private"], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
         assert push.returncode == 0, push.stderr[-3000:]
         assert token not in push.stdout + push.stderr and "/commit/" in push.stdout
+        head = hub.commits(repo)[0]["oid"]
+        assert f"commit {head} on main: " in push.stdout and f"model repo: {hub.url}/{repo}" in push.stdout
+        assert "do not push to it again until that evaluation is done" in push.stdout
         lfs = hub.lfs_paths(repo)
         assert {"weights/vertex_net.safetensors", "weights/edge_net.safetensors"} <= set(lfs)
         assert {p for p in lfs if p.startswith("packages/")} == {
@@ -257,3 +287,70 @@ def test_members_given_at_build_reach_script_py_in_the_competition(tmp_path):
     good = submit("check", str(mapped), "--data", str(comp), "--members", spec)
     assert good.returncode == 0, good.stdout[-3000:] + good.stderr[-2000:]
     assert "(its own files, copied)" in good.stdout and "2 rows" in good.stdout
+
+
+# --------------------------------------------------------------------------- the runner's images, from the hub
+
+RUNNER_IMAGE_SWITCH = "S23DR_TEST_RUNNER_IMAGE"
+
+
+@pytest.fixture(scope="module")
+def snapshotted310(tmp_path_factory) -> Path:
+    """A repo built with ``--wheels --python-version 3.10`` (so proven under 3.10), pushed to the
+    stand-in hub and ``snapshot_download``ed back as the runner fetches it."""
+    from hubstandin import StandinHub
+
+    from s23dr.submit.image import find_interpreter
+
+    if find_interpreter("3.10") is None:
+        pytest.skip("no Python 3.10 on this machine (pyenv install 3.10): the runner's images need it")
+    root = tmp_path_factory.mktemp("snap310")
+    built = submit("build", "--out", str(root / "repo"), "--wheels", "--python-version", "3.10", timeout=1800)
+    assert built.returncode == 0, built.stderr[-3000:]
+    assert "wheels proven: packages/ installs into a fresh Python 3.10" in built.stdout, built.stdout
+    repo = "standin-user/s23dr-entry-310"
+    with StandinHub(root / "hub") as hub:
+        env = hub.env("hf_standin0123456789") | {"PYTHONPATH": str(REPO)}
+        push = subprocess.run([sys.executable, "-m", "s23dr.submit", "push", str(root / "repo"), "--repo", repo],
+                              env=env, cwd=root, capture_output=True, text=True, timeout=900)
+        assert push.returncode == 0, push.stderr[-3000:]
+        fetch = subprocess.run([sys.executable, "-c", "import sys; from huggingface_hub import snapshot_download; "
+                                "snapshot_download(sys.argv[1], repo_type='model', local_dir=sys.argv[2])",
+                                repo, str(root / "model")], env=env, capture_output=True, text=True, timeout=600)
+        assert fetch.returncode == 0, fetch.stderr[-3000:]
+    shutil.rmtree(root / "model" / ".cache", ignore_errors=True)
+    return root / "model"
+
+
+@pytest.mark.slow
+def test_the_minimal_image_gets_everything_but_torch_from_packages(snapshotted310, data, tmp_path):
+    """The strictest base, the runner's Python 3.10 and pip only: every package but torch comes
+    from packages/ (exceptiongroup too, needed only under 3.11), under the seccomp filter; the
+    entry without torch writes the tuned baseline's wireframes and says why."""
+    assert list(snapshotted310.glob("packages/exceptiongroup-*.whl"))
+    rep = check(snapshotted310, str(data["2025"]), CheckConfig(bare=True, image="minimal", limit=2,
+                                                               workdir=tmp_path / "w"))
+    text = rep.text()
+    assert "image minimal (Python 3.10: nothing but pip" in text and "guard seccomp" in text
+    (defect,) = rep.defects
+    assert defect.startswith("missing packages: torch"), rep.text()
+    installed = next(l for l in rep.lines if l.startswith("packages: installing"))
+    assert "pycolmap" in installed and "numpy" in installed
+    assert all(r["method"] == "baseline-tuned" for r in rep.rows) and len(rep.rows) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get(RUNNER_IMAGE_SWITCH),
+                    reason=f"lays out the runner's image (torch 2.4.0 with its CUDA wheels, about 5 GB, from PyPI) "
+                           f"once per machine: set {RUNNER_IMAGE_SWITCH}=1")
+@pytest.mark.parametrize("variant", ["2025", "2026"])
+def test_the_runner_image_runs_the_entry_from_the_hub(snapshotted310, data, tmp_path, variant):
+    """The leaderboard as it runs: the repo from the hub, the runner's image (Python 3.10, torch
+    2.4.0, numpy < 2, pandas 2.2.2, huggingface_hub 0.24.6, ...), its environment and its filter."""
+    rep = check(snapshotted310, str(data[variant]), CheckConfig(variant=variant, bare=True, workdir=tmp_path / "w"))
+    assert rep.ok, rep.text()
+    text = rep.text()
+    assert "image runner (Python 3.10: torch==2.4.0" in text and "torch 2.4.0" in text and "guard seccomp" in text
+    assert all(r["method"] == SHIPPED for r in rep.rows) and rep.scores["n"] == 4
+    env = json.loads((tmp_path / "w" / "model" / "params.json").read_text())
+    assert env["submission_filenames"] == [VARIANTS[variant]["submission_filenames"][0]]

@@ -18,6 +18,8 @@ def _build(args: argparse.Namespace) -> int:
     print(f"{built.out}: {len(built.files)} files, {built.size / 1e6:.1f} MB"
           + (f" ({len(built.wheels)} wheels)" if built.wheels else "")
           + ("; weights: synthetic-trained" if built.synthetic else ""))
+    if built.proof:
+        print(f"wheels {built.proof}")
     return 0
 
 
@@ -26,7 +28,7 @@ def _check(args: argparse.Namespace) -> int:
 
     cfg = CheckConfig(variant=args.variant, time_limit=args.time_limit, python=args.python, bare=args.bare,
                       limit=args.limit, split=args.split, private_fraction=args.private_fraction,
-                      workdir=args.workdir, guard=args.guard)
+                      workdir=args.workdir, guard=args.guard, image=args.image)
     report = check(args.dir, args.data, cfg)
     print(report.text())
     return 0 if report.ok else 1
@@ -35,8 +37,12 @@ def _check(args: argparse.Namespace) -> int:
 def _push(args: argparse.Namespace) -> int:
     from .push import push
 
-    url = push(args.dir, args.repo, private=args.private, revision=args.revision, message=args.message)
-    print(url)
+    pushed = push(args.dir, args.repo, private=args.private, revision=args.revision, message=args.message)
+    print(f"commit {pushed.commit} on {pushed.revision}: {pushed.commit_url}")
+    print(f"model repo: {pushed.repo_url}")
+    if pushed.revision == "main":
+        print("the leaderboard runs main as it is when the submission is evaluated: do not push to it again "
+              "until that evaluation is done")
     return 0
 
 
@@ -77,14 +83,18 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--time-limit", type=float, default=600.0, help="seconds before the run is killed "
                                                                    "(default 600; the competition's is 7200)")
     c.add_argument("--python", help="the interpreter that runs script.py (default: this one)")
-    c.add_argument("--bare", action="store_true", help="run it in a fresh bare environment like the leaderboard "
-                                                       "image's: torch, numpy, pandas, pyarrow, pillow, "
-                                                       "huggingface_hub only (made from --python, cached)")
+    c.add_argument("--bare", action="store_true", help="run it in a fresh environment laid out as --image (its base "
+                                                       "made once and cached)")
+    c.add_argument("--image", choices=("runner", "minimal", "lean"), default="runner",
+                   help="with --bare: runner (default) = the leaderboard runner's image as "
+                        "s23dr/submit/runner_image.txt lists it (Python 3.10, torch 2.4.0, numpy<2, pandas 2.2.2, "
+                        "huggingface_hub 0.24.6, ...); minimal = its interpreter and pip only; lean = this "
+                        "checkout's torch with numpy, pandas, pyarrow, pillow, huggingface_hub over --python")
     c.add_argument("--private-fraction", type=float, default=0.5, help="share of the samples in the private "
                                                                        "shards (default 0.5)")
-    c.add_argument("--guard", choices=("auto", "shim", "python"), default="auto",
-                   help="how connect() is refused: the LD_PRELOAD shim (built with cc), a Python-level guard, or "
-                        "auto (the shim where a C compiler is)")
+    c.add_argument("--guard", choices=("auto", "seccomp", "shim", "python"), default="auto",
+                   help="how the network is refused: the runner's seccomp filter, an LD_PRELOAD shim on connect() "
+                        "(built with cc), a Python-level guard, or auto (default: the strongest that works here)")
     c.add_argument("--workdir", type=Path, help="where the rehearsal's folders go (default: a temporary folder, "
                                                 "kept when the check fails)")
     c.set_defaults(run=_check)

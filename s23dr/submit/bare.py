@@ -1,18 +1,19 @@
-"""A bare interpreter like the leaderboard image's, fresh for every rehearsal.
+"""A bare interpreter laid out as an image (``image.py``), fresh for every rehearsal.
 
-The image is Python 3.10 with conda's PyTorch; nothing says the rest of what the entry imports
-is there. ``fresh(python)`` gives an environment that holds ``BARE`` (torch, numpy, pandas,
-pyarrow, pillow, huggingface_hub) and nothing else the entry needs:
+``fresh(workdir, python, image)`` gives an environment that holds the image's packages and
+nothing else the entry needs:
 
-- a *base* virtual environment with those packages, made once per interpreter and cached
-  (``~/.cache/s23dr/bare/``, or under ``S23DR_CACHE``): torch is the pin of this checkout's
-  ``requirements.txt``;
-- per rehearsal, a new virtual environment on top of it (a ``.pth`` file puts the base's
-  site-packages after its own), so what the entry installs from ``packages/`` lands in the new
-  one and the base stays bare for the next rehearsal.
+- a *base* virtual environment of the image, made once per interpreter and image and cached
+  (``~/.cache/s23dr/bare/``, or under ``S23DR_CACHE``): the image's requirements installed by
+  pip, or for the minimal image nothing but pip (the ``setuptools`` that ``venv`` adds on
+  Python < 3.12 is taken out again);
+- per rehearsal, a new virtual environment on top of it without a pip of its own (a ``.pth``
+  file puts the base's site-packages after its own), so that what the entry installs from
+  ``packages/`` lands in the new one and the base stays as the image has it.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -21,11 +22,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+from .image import Image, image as image_named
+
 log = logging.getLogger("s23dr.submit")
 
 REPO = Path(__file__).resolve().parents[2]
-#: what the leaderboard image is known to hold (docs/hoho_format.md §4)
-BARE: tuple[str, ...] = ("torch", "numpy", "pandas", "pyarrow", "pillow", "huggingface_hub")
 CACHE_ENV = "S23DR_CACHE"
 
 
@@ -58,32 +59,60 @@ def torch_requirement(requirements: Path = REPO / "requirements.txt") -> str:
     return "torch"
 
 
-def base(python: str | None = None, packages: tuple[str, ...] = BARE) -> Path:
-    """The cached base environment of ``python`` (default: this interpreter) with ``packages``."""
-    python = python or sys.executable
-    info = json.loads(_run([python, "-c", "import json, platform, sys; print(json.dumps("
+def lean() -> Image:
+    """The lean image over this checkout's torch pin."""
+    return image_named("lean", torch_requirement())
+
+
+def interpreter_info(python: str) -> list[str]:
+    """``[version, platform, machine]`` of ``python``."""
+    return json.loads(_run([python, "-c", "import json, platform, sys; print(json.dumps("
                             "[platform.python_version(), sys.platform, platform.machine()]))"],
                            f"running {python}"))
-    tag = "" if packages == BARE else "-" + "-".join(sorted(packages))
-    folder = cache_root() / f"py{info[0]}-{info[1]}-{info[2]}{tag}"
+
+
+def base(python: str | None = None, img: Image | None = None) -> Path:
+    """The cached base environment of ``python`` (default: this interpreter) laid out as ``img``
+    (default: the lean image)."""
+    python = python or sys.executable
+    img = img or lean()
+    info = interpreter_info(python)
+    key = hashlib.sha256("\n".join(img.requirements).encode()).hexdigest()[:10]
+    folder = cache_root() / f"py{info[0]}-{info[1]}-{info[2]}-{img.name}-{key}"
     done = folder / "DONE"
     if done.is_file():
         return folder
-    log.info("making the bare base environment %s from %s: %s", folder, python, ", ".join(packages))
+    log.info("making the base environment %s from %s: %s", folder, python, img.describe())
     _run([python, "-m", "venv", "--clear", str(folder)], "making the base venv")
-    pkgs = [torch_requirement() if p == "torch" else p for p in packages]
-    _run([str(_venv_python(folder)), "-m", "pip", "install", "--disable-pip-version-check", "--quiet", *pkgs],
-         "installing the bare packages")
-    done.write_text(json.dumps({"python": info, "packages": pkgs}))
+    py = str(_venv_python(folder))
+    if img.requirements:
+        _run([py, "-m", "pip", "install", "--disable-pip-version-check", "--quiet", *img.requirements],
+             f"installing the packages of the {img.name} image")
+    else:
+        held = _run([py, "-m", "pip", "list", "--format=freeze", "--disable-pip-version-check"], "listing pip's")
+        extra = [l.split("==")[0] for l in held.splitlines() if l and not l.lower().startswith("pip==")]
+        if extra:
+            _run([py, "-m", "pip", "uninstall", "-y", "--quiet", *extra], "leaving nothing but pip")
+    frozen = _run([py, "-m", "pip", "list", "--format=freeze", "--disable-pip-version-check"], "listing the base")
+    done.write_text(json.dumps({"python": info, "image": img.name, "requirements": list(img.requirements),
+                                "installed": frozen.split()}, indent=1))
     return folder
 
 
-def fresh(workdir: Path, python: str | None = None, packages: tuple[str, ...] = BARE) -> Path:
-    """A new environment in ``workdir/venv`` over the bare base (of ``packages``); its interpreter."""
-    root = base(python, packages)
+def fresh(workdir: Path, python: str | None = None, img: Image | None = None) -> Path:
+    """A new environment in ``workdir/venv`` over the base of ``img``; its interpreter."""
+    root = base(python, img)
     venv = workdir / "venv"
-    _run([str(_venv_python(root)), "-m", "venv", "--clear", str(venv)], "making the rehearsal venv")
+    _run([str(_venv_python(root)), "-m", "venv", "--clear", "--without-pip", str(venv)],
+         "making the rehearsal venv")
     py = _venv_python(venv)
     site = Path(_site_packages(py))
     (site / "_s23dr_bare_base.pth").write_text(_site_packages(_venv_python(root)) + "\n")
     return py
+
+
+def installed(python: Path) -> dict[str, str]:
+    """Distribution name -> version of what ``python`` sees (its own and its base's)."""
+    out = _run([str(python), "-c", "import importlib.metadata as m, json; print(json.dumps("
+                "{d.metadata['Name']: d.version for d in m.distributions()}))"], "listing the packages")
+    return json.loads(out)

@@ -24,6 +24,7 @@ import ast
 import json
 import logging
 import shutil
+import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable
@@ -62,6 +63,7 @@ class Built:
     wheels: tuple[str, ...] = ()
     synthetic: bool | None = None
     files: dict[str, int] = field(default_factory=dict)  # relative path -> bytes
+    proof: str = ""  # with wheels: what installing packages/ under the target interpreter showed
 
     @property
     def size(self) -> int:
@@ -319,12 +321,16 @@ def build(out: Path, weights: Path = REPO / "weights", wheels: bool = False, pyt
     (out / "README.md").write_text(model_card(weights, synthetic))
     (out / ".gitattributes").write_text(GITATTRIBUTES)
     got: tuple[str, ...] = ()
+    proof = ""
     if wheels:
-        from .wheels import download
+        from .wheels import download, prove
 
         got = tuple(p.name for p in download(out / "requirements.txt", out / "packages", python_version, platforms))
+        proof = prove(out, modules, python_version or f"{sys.version_info.major}.{sys.version_info.minor}",
+                      platforms).note
     sizes = {p.relative_to(out).as_posix(): p.stat().st_size for p in sorted(out.rglob("*")) if p.is_file()}
-    built = Built(out, tuple(modules), tuple(f.relative_to(weights).as_posix() for f in files), got, synthetic, sizes)
+    built = Built(out, tuple(modules), tuple(f.relative_to(weights).as_posix() for f in files), got, synthetic, sizes,
+                  proof)
     log.info("built %s: %d files, %.1f MB (code %.2f MB in %d modules, weights %.2f MB, wheels %.1f MB in %d)",
              out, len(sizes), built.size / 1e6, _mb(sizes, ("script.py", "s23dr/", "handcrafted_baseline/")),
              len(modules), _mb(sizes, ("weights/",)), _mb(sizes, ("packages/",)), len(got))

@@ -1,6 +1,7 @@
 """The rehearsal: a submission repo run the way the leaderboard runs it, then a report.
 
-``python -m s23dr.submit check DIR --data SRC [--bare] [--python PY] [--variant 2025|2026]``:
+``python -m s23dr.submit check DIR --data SRC [--bare [--image runner|minimal|lean]] [--python PY]
+[--variant 2025|2026] [--guard auto|seccomp|shim|python]``:
 
 1. a copy of DIR as the harness's ``output_path`` (``/tmp/model`` there), with a
    ``params.json`` of the competition's fields (2025: ``submission.parquet``, 2026:
@@ -8,11 +9,14 @@
 2. SRC's samples laid out as the competition's ``/tmp/data``: public then private tar shards
    beside a ``.py`` loader, without their GT (a test set has none). A SRC that already has that
    layout (paths with ``public`` / ``private``) is copied as it is, bytes and member names kept;
-3. ``python script.py`` in the copy through a shell, with ``connect()`` refused
-   (``sandbox.guard``), a fresh ``HOME``, the given interpreter (``--bare``: a fresh bare one,
-   ``bare.fresh``), killed at the time limit. ``script.py`` finds the data through
-   ``S23DR_COMPETITION_DATA`` (``/tmp/data`` itself may hold something else on this machine);
-4. the report: exit status and time, whether the entry tried to connect anywhere, the
+3. ``python script.py`` in the copy as the runner starts it: under the runner's seccomp filter
+   (``sandbox.guard``; the ``LD_PRELOAD`` shim only where seccomp cannot be installed), with the
+   environment the runner's image sets (``HOME``, ``HF_HOME``, ``HF_HUB_ENABLE_HF_TRANSFER``, a
+   fresh ``HOME``), the given interpreter (``--bare``: a fresh one laid out as ``--image``, the
+   runner's by default, ``bare.fresh``), killed at the time limit. ``script.py`` finds the data
+   through ``S23DR_COMPETITION_DATA`` (``/tmp/data`` itself may hold something else here);
+4. the report: which guard ran, exit status and time, whether the entry tried to connect (the
+   shim and the Python guard count attempts; the filter, like the runner's, does not), the
    submission file and its columns, one row per sample in order (public, then private), each
    sample's method and failure, the packages the entry installed from ``packages/``, and the
    scores where SRC has GT (``s23dr.metric``, here, not in the rehearsal).
@@ -26,6 +30,7 @@ import json
 import logging
 import math
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -75,6 +80,7 @@ class CheckConfig:
     private_fraction: float = 0.5
     workdir: Path | None = None
     guard: str = "auto"
+    image: str = "runner"  # with bare: image.NAMES
 
 
 @dataclass
@@ -209,25 +215,20 @@ def check(folder: str | os.PathLike, src: str, cfg: CheckConfig = CheckConfig())
             + (" (its own files, copied)" if laid.copied else " (s23dr layout, GT removed)")
             + f"; GT for {len(laid.gt)} of them kept for scoring")
 
-    python = cfg.python or sys.executable
-    if cfg.bare:
-        from .bare import fresh
-
-        python = str(fresh(work, cfg.python))
-        rep.say(f"interpreter: a fresh bare environment {python} (torch, numpy, pandas, pyarrow, pillow, "
-                f"huggingface_hub over {cfg.python or sys.executable})")
-    else:
-        rep.say(f"interpreter: {python}")
-    g = guard(work / "guard", cfg.guard)
+    python = _interpreter(rep, work, cfg)
+    try:
+        g = guard(work / "guard", cfg.guard)
+    except RuntimeError as exc:
+        raise CheckError(str(exc)) from None
     rep.say(f"network: {g.describe()}")
     connects, report_file, run_log = work / "connects.log", work / "run-report.jsonl", work / "run.log"
     for f in (connects, report_file):
         f.unlink(missing_ok=True)
     env = _harness_env(python, home, data, work, g.env, {CONNECT_LOG_ENV: str(connects),
                                                          "S23DR_RUN_REPORT": str(report_file)})
-    finished = run_as_harness(python, model, env, cfg.time_limit, run_log)
+    finished = run_as_harness(python, model, env, cfg.time_limit, run_log, g.launcher)
     rep.seconds = finished.seconds
-    _judge_run(rep, finished, run_log, connects, cfg)
+    _judge_run(rep, finished, run_log, connects, cfg, g.counts_attempts)
     _judge_file(rep, model / params["submission_filenames"][0], laid, report_file)
     if rep.ok and not cfg.workdir:
         shutil.rmtree(work, ignore_errors=True)
@@ -235,21 +236,58 @@ def check(folder: str | os.PathLike, src: str, cfg: CheckConfig = CheckConfig())
     return rep
 
 
+def _interpreter(rep: Report, work: Path, cfg: CheckConfig) -> str:
+    """The interpreter that runs ``script.py``: ``--python`` or this one, or with ``--bare`` a fresh
+    environment laid out as ``--image`` over the image's Python version (found on this machine)."""
+    if not cfg.bare:
+        python = cfg.python or sys.executable
+        rep.say(f"interpreter: {python}")
+        return python
+    from .bare import fresh, installed, interpreter_info, lean
+    from .image import ImageError, find_interpreter, image
+
+    try:
+        img = lean() if cfg.image == "lean" else image(cfg.image)
+    except ImageError as exc:
+        raise CheckError(str(exc)) from None
+    over = cfg.python or (find_interpreter(img.python) if img.python else sys.executable)
+    if over is None:
+        raise CheckError(f"the {img.name} image runs Python {img.python}, which is not on this machine: install it "
+                         f"(e.g. `pyenv install {img.python}`) or name one with --python")
+    version = interpreter_info(over)[0]
+    if img.python and not version.startswith(img.python + "."):
+        rep.say(f"note: --python {over} is Python {version}; the {img.name} image's is {img.python}")
+    try:
+        python = str(fresh(work, over, img))
+    except RuntimeError as exc:
+        raise CheckError(f"cannot lay out the {img.name} image over {over}: {exc}") from None
+    have = {re.sub(r"[-_.]+", "-", d).lower(): v for d, v in installed(Path(python)).items()}
+    shown = [f"{d} {have[d]}" for d in ("torch", "numpy", "pandas", "huggingface-hub", "pip") if d in have]
+    rep.say(f"interpreter: a fresh environment {python} over Python {version} ({over}), {img.describe()}; "
+            f"holds {len(have)} distributions: {', '.join(shown)}")
+    return python
+
+
 def _harness_env(python: str, home: Path, data: Path, work: Path, guard_env: dict[str, str],
                  extra: dict[str, str]) -> dict[str, str]:
-    """The environment the harness gives the entry: a fresh ``HOME`` (its ``HF_HOME`` inside), the
-    interpreter's folder first on ``PATH``, ``HF_HUB_ENABLE_HF_TRANSFER`` and ``PYTHONUNBUFFERED`` as
-    its Dockerfile sets them, nothing of this shell's Python or hub settings."""
+    """The environment the runner gives the entry: what its image sets (``image.runner()``: ``HOME``,
+    ``HF_HOME``, ``HF_HUB_ENABLE_HF_TRANSFER``, ...) over a fresh ``HOME``, the interpreter's folder
+    first on ``PATH``, nothing of this shell's Python or hub settings."""
+    from .image import runner
+
     home.mkdir(parents=True, exist_ok=True)
     tmp = work / "tmp"
     tmp.mkdir(exist_ok=True)
     path = os.pathsep.join([str(Path(python).parent), "/usr/local/bin", "/usr/bin", "/bin"])
-    return {"PATH": path, "HOME": str(home), "LANG": "C.UTF-8", "TMPDIR": str(tmp),
-            "PYTHONUNBUFFERED": "1", "HF_HOME": str(home / ".cache" / "huggingface"),
-            "HF_HUB_ENABLE_HF_TRANSFER": "1", "S23DR_COMPETITION_DATA": str(data), **guard_env, **extra}
+    env = {"PATH": path, "LANG": "C.UTF-8", "TMPDIR": str(tmp), **runner().environment(home),
+           "S23DR_COMPETITION_DATA": str(data), **extra}
+    for key, value in guard_env.items():
+        env[key] = os.pathsep.join([value, env[key]]) if key == "PYTHONPATH" and env.get(key) else value
+    return env
 
 
-def _judge_run(rep: Report, finished: Finished, run_log: Path, connects: Path, cfg: CheckConfig) -> None:
+def _judge_run(rep: Report, finished: Finished, run_log: Path, connects: Path, cfg: CheckConfig,
+               counted: bool = True) -> None:
     text = run_log.read_text(errors="replace") if run_log.is_file() else ""
     if finished.killed:
         rep.defect(f"killed at the time limit ({cfg.time_limit:.0f} s): the leaderboard would score nothing")
@@ -265,7 +303,10 @@ def _judge_run(rep: Report, finished: Finished, run_log: Path, connects: Path, c
     for line in missing:
         rep.defect(line.split(": ", 1)[-1] if "s23dr.bootstrap" in line else line)
     attempts = connect_attempts(connects)
-    if attempts:
+    if not counted:
+        rep.say("network: attempts are not counted under the seccomp filter (a refused call is an EPERM in "
+                "the entry's own log)")
+    elif attempts:
         rep.defect(f"the entry tried to connect {len(attempts)} times (all refused, as on the leaderboard): "
                    f"{', '.join(sorted(set(attempts))[:5])}")
     else:

@@ -4,13 +4,17 @@
 ``.gitattributes`` in a commit of its own, so that the hub stores the wheels and weights it
 names through LFS when ``upload_folder`` uploads the rest in the next commit. The token comes
 from ``HF_TOKEN`` or the saved ``hf auth login`` and is never logged. The leaderboard then
-``snapshot_download``s this repo into ``/tmp/model`` and runs ``script.py`` there.
+``snapshot_download``s this repo into ``/tmp/model`` and runs ``script.py`` there: ``main`` as it
+is when the submission is evaluated (no revision), so the command prints the commit it made and
+the repo's URL. A ``params.json`` in the folder is never uploaded (the runner writes its own,
+and one in the repo would overwrite it).
 """
 from __future__ import annotations
 
 import logging
 import os
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 log = logging.getLogger("s23dr.submit")
@@ -22,9 +26,19 @@ class PushError(RuntimeError):
     """The push could not be done; the message says why (never the token)."""
 
 
+@dataclass(frozen=True)
+class Pushed:
+    """What ``push`` made: the model repo's URL, the commit's id and its URL, and the branch."""
+
+    repo_url: str
+    commit: str
+    commit_url: str
+    revision: str
+
+
 def push(folder: str | os.PathLike, repo_id: str, private: bool = False, token: str | None = None,
-         revision: str | None = None, message: str | None = None) -> str:
-    """Create ``repo_id`` (if needed) and upload ``folder`` to it; returns the commit URL."""
+         revision: str | None = None, message: str | None = None) -> Pushed:
+    """Create ``repo_id`` (if needed) and upload ``folder`` to it; what was made."""
     from huggingface_hub import HfApi
     from huggingface_hub import errors as hub
 
@@ -56,6 +70,7 @@ def push(folder: str | os.PathLike, repo_id: str, private: bool = False, token: 
                         f"{str(exc).strip().splitlines()[0]}") from None
     except (OSError, ConnectionError) as exc:
         raise PushError(f"cannot reach the hub to push {repo_id}: {type(exc).__name__}: {exc}") from None
-    commit = getattr(info, "commit_url", None) or str(info)
-    log.info("pushed %s: %s", repo_id, commit)
-    return commit
+    pushed = Pushed(str(url), str(getattr(info, "oid", "") or ""), str(getattr(info, "commit_url", "") or info),
+                    revision or "main")
+    log.info("pushed %s: commit %s on %s", repo_id, pushed.commit, pushed.revision)
+    return pushed
