@@ -166,6 +166,32 @@ def test_check_command_exits_1_on_a_defect(lean, data):
     assert "Traceback" not in bad.stderr
 
 
+def test_the_runner_image_says_what_it_lacks(lean, data, tmp_path, monkeypatch):
+    """No Python 3.10 here: one line that says so; a 3.10 whose pip finds no torch 2.4.0: the
+    image cannot be laid out, in pip's words."""
+    from s23dr.submit import image
+    from s23dr.submit.check import CheckError
+
+    find = image.find_interpreter
+    monkeypatch.setattr(image, "find_interpreter", lambda version: None)
+    with pytest.raises(CheckError, match=r"the runner image runs Python 3\.10, which is not on this machine"):
+        check(lean, str(data["2025"]), CheckConfig(bare=True, limit=1, workdir=tmp_path / "a"))
+    monkeypatch.setattr(image, "find_interpreter", find)
+    if find("3.10") is None:
+        pytest.skip("no Python 3.10 on this machine: the second half needs one")
+    lacking = tmp_path / "runner_image.txt"
+    lacking.write_text("#! python 3.10\n#! env HOME={home}\ntorch==2.4.0\n")
+    (tmp_path / "empty").mkdir()
+    monkeypatch.setattr(image, "RUNNER_IMAGE", lacking)
+    monkeypatch.setenv("S23DR_CACHE", str(tmp_path / "cache"))
+    for key, value in (("PIP_NO_INDEX", "1"), ("PIP_FIND_LINKS", str(tmp_path / "empty")),
+                       ("PIP_CONFIG_FILE", os.devnull)):
+        monkeypatch.setenv(key, value)
+    with pytest.raises(CheckError, match=r"(?s)cannot lay out the runner image over .*python3\.10.*"
+                                         r"No matching distribution found for torch==2\.4\.0"):
+        check(lean, str(data["2025"]), CheckConfig(bare=True, limit=1, workdir=tmp_path / "b"))
+
+
 # --------------------------------------------------------------------------- the bare interpreter
 
 @pytest.fixture(scope="module")
@@ -177,7 +203,7 @@ def with_wheels(tmp_path_factory) -> Path:
 
 @pytest.mark.slow
 def test_bare_interpreter_without_wheels_names_what_is_missing(lean, data, tmp_path):
-    rep = check(lean, str(data["2025"]), CheckConfig(bare=True, limit=1, workdir=tmp_path / "w"))
+    rep = check(lean, str(data["2025"]), CheckConfig(bare=True, image="lean", limit=1, workdir=tmp_path / "w"))
     assert not rep.ok
     line = next(d for d in rep.defects if "missing packages:" in d)
     assert "pycolmap" in line and "webdataset" in line and "python -m s23dr.submit build --out DIR --wheels" in line
@@ -231,11 +257,17 @@ def test_push_round_trips_through_the_hub(with_wheels, data, tmp_path):
 
     token = "hf_standinSECRETtoken0123456789"
     repo = "standin-user/s23dr-entry"
+    params = with_wheels / "params.json"  # a rehearsal's left in the folder: the runner writes its own
+    params.write_text('{"time_limit": 1}\n')
     with StandinHub(tmp_path / "hub") as hub:
         env = hub.env(token) | {"PYTHONPATH": str(REPO)}
-        push = subprocess.run([sys.executable, "-m", "s23dr.submit", "push", str(with_wheels), "--repo", repo,
-                               "--private"], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
+        try:
+            push = subprocess.run([sys.executable, "-m", "s23dr.submit", "push", str(with_wheels), "--repo", repo,
+                                   "--private"], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
+        finally:
+            params.unlink()
         assert push.returncode == 0, push.stderr[-3000:]
+        assert "params.json" not in hub.regular_paths(repo) + hub.lfs_paths(repo)
         assert token not in push.stdout + push.stderr and "/commit/" in push.stdout
         head = hub.commits(repo)[0]["oid"]
         assert f"commit {head} on main: " in push.stdout and f"model repo: {hub.url}/{repo}" in push.stdout

@@ -10,9 +10,13 @@ nothing else the entry needs:
 - per rehearsal, a new virtual environment on top of it without a pip of its own (a ``.pth``
   file puts the base's site-packages after its own), so that what the entry installs from
   ``packages/`` lands in the new one and the base stays as the image has it.
+
+Two rehearsals that need the same base at once make it once: the second waits on a lock beside
+it (``venv --clear`` by the second would wipe the first's install half-way).
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import logging
@@ -82,6 +86,16 @@ def base(python: str | None = None, img: Image | None = None) -> Path:
     done = folder / "DONE"
     if done.is_file():
         return folder
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    with open(folder.parent / f"{folder.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another rehearsal making the same base: wait for it, then use it
+        if not done.is_file():
+            _make_base(folder, python, img, info)
+    return folder
+
+
+def _make_base(folder: Path, python: str, img: Image, info: list[str]) -> None:
+    done = folder / "DONE"
     log.info("making the base environment %s from %s: %s", folder, python, img.describe())
     _run([python, "-m", "venv", "--clear", str(folder)], "making the base venv")
     py = str(_venv_python(folder))
@@ -96,7 +110,6 @@ def base(python: str | None = None, img: Image | None = None) -> Path:
     frozen = _run([py, "-m", "pip", "list", "--format=freeze", "--disable-pip-version-check"], "listing the base")
     done.write_text(json.dumps({"python": info, "image": img.name, "requirements": list(img.requirements),
                                 "installed": frozen.split()}, indent=1))
-    return folder
 
 
 def fresh(workdir: Path, python: str | None = None, img: Image | None = None) -> Path:
