@@ -1,8 +1,8 @@
 """The entry's own packages, in an image that may lack them: checked before any is imported.
 
 The leaderboard runs ``python script.py`` in its own image (Python 3.10 with PyTorch; nothing
-says pycolmap, opencv, webdataset, datasets, safetensors or scipy are there), with every
-socket's ``connect()`` refused. So ``script.py`` calls ``ensure()`` first, before it imports
+says pycolmap, opencv, webdataset, datasets, safetensors or scipy are there), under a seccomp
+filter that refuses ``connect``, ``send``/``recv`` and the socket options. So ``script.py`` calls ``ensure()`` first, before it imports
 anything that is not in the standard library:
 
 - each package of ``RUNTIME`` is looked up without importing it (``importlib.util.find_spec``)

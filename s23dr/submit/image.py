@@ -45,7 +45,9 @@ class Image:
         return {k: v.replace("{home}", str(home)) for k, v in self.env}
 
     def describe(self) -> str:
-        what = ", ".join(self.requirements) if self.requirements else "nothing but pip"
+        shown = ", ".join(self.requirements[:6]) + (f", ... ({len(self.requirements)} in all)"
+                                                    if len(self.requirements) > 6 else "")
+        what = shown if self.requirements else "nothing but pip"
         return f"image {self.name} (Python {self.python or 'any'}: {what}; from {self.source})"
 
 
