@@ -213,8 +213,8 @@ def test_bare_interpreter_without_wheels_names_what_is_missing(lean, data, tmp_p
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", ["2025", "2026"])
 def test_wheels_make_the_repo_run_in_a_bare_interpreter(with_wheels, data, tmp_path, variant):
-    """The issue's done-when: ``build --wheels`` -> ``check`` in a fresh environment holding only
-    torch, numpy, pandas, pyarrow, pillow and huggingface_hub, with connect() refused."""
+    """``build --wheels`` -> ``check`` in a fresh environment holding only
+    torch, numpy, pandas, pyarrow, pillow and huggingface_hub (the lean image), connect() refused by the shim."""
     wheels = {p.name.split("-")[0].lower() for p in (with_wheels / "packages").glob("*.whl")}
     assert {"pycolmap", "opencv_python_headless", "webdataset", "datasets", "safetensors", "scipy"} <= wheels
     assert "torch" not in wheels
