@@ -135,7 +135,11 @@ def test_check_finds_the_defects(lean, data, tmp_path):
     seccomp filter the same connect fails with EPERM, uncounted, as on the leaderboard."""
     slow = check(lean, str(data["2025"]), CheckConfig(time_limit=2, workdir=tmp_path / "slow"))
     assert not slow.ok and any("killed at the time limit (2 s)" in d for d in slow.defects)
-    assert any("no submission file submission.parquet" in d for d in slow.defects)
+    # killed before script.py wrote its file (start-up takes longer than 2 s here), or after: then the file
+    # holds every sample's row, the empty solution where nothing was predicted
+    text = slow.text()
+    assert (any("no submission file submission.parquet" in d for d in slow.defects)
+            or "file: submission.parquet, 4 rows" in text), text
     chatty = _with_first(lean, tmp_path / "chatty", (
         "    import socket\n    try:\n        socket.create_connection(('127.0.0.1', 9), timeout=1)\n"
         "    except OSError as exc:\n        print('connect:', exc)\n"))

@@ -290,7 +290,8 @@ def _judge_run(rep: Report, finished: Finished, run_log: Path, connects: Path, c
                counted: bool = True) -> None:
     text = run_log.read_text(errors="replace") if run_log.is_file() else ""
     if finished.killed:
-        rep.defect(f"killed at the time limit ({cfg.time_limit:.0f} s): the leaderboard would score nothing")
+        rep.defect(f"killed at the time limit ({cfg.time_limit:.0f} s): the leaderboard uploads the file as it is "
+                   f"then, the rows not yet predicted holding the empty solution (none if it had not been written)")
     elif finished.returncode != 0:
         rep.defect(f"script.py exited {finished.returncode}; the log's last lines: "
                    + " | ".join(text.strip().splitlines()[-3:]))
