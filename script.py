@@ -363,7 +363,8 @@ def run(plan: Plan):
     # the whole file at once, an empty row per sample, rewritten as predictions fill it: a kill leaves it whole
     primary = sorted(plan.outputs, key=lambda p: p.suffix.lower() == ".json")[0]
     ids = first_pass(plan)
-    writer = SubmissionWriter(primary, WriterConfig.from_env(), ids, copies=plan.outputs)
+    # without a first pass (a hub id), no file until the data proves readable: a wrong --split writes nothing
+    writer = SubmissionWriter(primary, WriterConfig.from_env(), ids, copies=plan.outputs) if ids is not None else None
     try:
         # encoded: the images travel to the workers as their PNG bytes and are decoded there
         rows = iter(load(plan.source, plan.split, revision=plan.revision, token=plan.token,
@@ -372,8 +373,11 @@ def run(plan: Plan):
     except Exception as exc:  # nothing readable there: say what and where, no traceback
         log.error("cannot read the data %s: %s", plan.source, exc if isinstance(exc, DataError)
                   else f"{type(exc).__name__}: {exc}")
-        writer.close()
+        if writer is not None:
+            writer.close()
         raise SystemExit(1) from exc
+    if writer is None:
+        writer = SubmissionWriter(primary, WriterConfig.from_env(), None, copies=plan.outputs)
     if first is not None:
         if check_first_row(first, plan) and plan.device == "auto":
             check_gpu(first, plan)
