@@ -5,7 +5,9 @@ scaled to the rendered width. A ``(lo, hi)`` pair is a uniform range unless note
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from .corrupt import Corruption
 
 Range = tuple[float, float]
 
@@ -114,3 +116,7 @@ class SynthConfig:
     grazing_deg: Range = (88.0, 45.0)
     pixel_noise: float = 0.7  # px std of the 2D observations
     max_points: int = 60000
+
+    # ------------------------------------------------------------------ corruptions
+    #: what a real row gets wrong beyond the ranges above (``corrupt.py``; all off by default)
+    corrupt: Corruption = field(default_factory=Corruption)

@@ -24,8 +24,9 @@ from ..geometry import Camera
 from . import cameras as camlib
 from .colmap_model import SparseModel, model_zip
 from .config import SynthConfig
+from .corrupt import Corruption, SceneParts, corrupt_parts
 from .pointcloud import Cloud, make_cloud
-from .render import (EARTH, GRASS, Buffers, Environment, Mesh, ade_image, depth_image, gestalt_image,
+from .render import (EARTH, GRASS, HOUSE, Buffers, Environment, Mesh, ade_image, depth_image, gestalt_image,
                      render_buffers, vertex_visibility)
 
 log = logging.getLogger(__name__)
@@ -166,11 +167,59 @@ def _image_ids(rng: np.random.Generator, n: int) -> list[str]:
     return sorted(ids)
 
 
+def _hidden_vertices(cams: list[Camera], bufs: list[Buffers], house: Any, cfg: SynthConfig
+                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per view, the pixels and dot classes of the GT vertices inside the image that the house hides."""
+    V = np.asarray(house.wf_vertices, dtype=np.float64).reshape(-1, 3)
+    kinds = np.asarray(house.wf_vertex_kind).reshape(-1)
+    out = []
+    for cam, buf in zip(cams, bufs):
+        uv, z = cam.project(V)
+        shown, _occl = vertex_visibility(cam, buf, V, cfg)
+        m = cam.in_image(uv, z) & np.isfinite(uv).all(axis=1) & ~shown
+        out.append((uv[m], kinds[m]))
+    return out
+
+
 # --------------------------------------------------------------------------- assembly
+
+@dataclass(frozen=True)
+class _Drawn:
+    """A scene's parts before the corruptions and the world frame (local frame)."""
+
+    seed: int
+    variant: str
+    cfg: SynthConfig
+    house: Any
+    mesh: Mesh
+    true: list[Camera]
+    bufs: list[Buffers]
+    gestalt: list[np.ndarray]
+    ade: list[np.ndarray]
+    depth: list[np.ndarray]
+    scales: list[float]
+    est: list[Camera]
+    bpo: list[Camera]
+    aligned: np.ndarray
+    cloud: Cloud
+    env: Environment
+
 
 def make_scene(seed: int, variant: str = "2025", image_size: tuple[int, int] | None = None,
                cfg: SynthConfig = SynthConfig()) -> SynthScene:
     """Generate one scene: the canonical row plus generator-side ground truth."""
+    return _assemble(_draw(seed, variant, image_size, cfg), cfg.corrupt)
+
+
+def make_scenes(seed: int, variant: str, image_size: tuple[int, int] | None, cfg: SynthConfig,
+                corruptions: list[Corruption]) -> list[SynthScene]:
+    """``make_scene(seed, variant, image_size, replace(cfg, corrupt=c))`` for each ``c``, the scene drawn once."""
+    drawn = _draw(seed, variant, image_size, cfg)
+    return [_assemble(drawn, c) for c in corruptions]
+
+
+def _draw(seed: int, variant: str, image_size: tuple[int, int] | None, cfg: SynthConfig) -> _Drawn:
+    """Every draw of a scene up to its COLMAP cloud (local frame)."""
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {VARIANTS}, not {variant!r}")
     # one generator per scene; independent child streams per stage, so that changing one
@@ -212,6 +261,27 @@ def make_scene(seed: int, variant: str = "2025", image_size: tuple[int, int] | N
     bpo, aligned = camlib.bpo_cameras(r_est, est, cfg)
     cloud: Cloud = make_cloud(r_cloud, mesh, env, true, est, bufs, cfg,
                               density_scale=cfg.density_scale_2026 if variant == "2026" else 1.0)
+    return _Drawn(seed, variant, cfg, house, mesh, true, bufs, gestalt, ade, depth, scales, est, bpo, aligned,
+                  cloud, env)
+
+
+def _assemble(d: _Drawn, corrupt: Corruption) -> SynthScene:
+    """The row of a drawn scene with the corruptions ``corrupt`` applied (``corrupt.py``), in the world frame."""
+    seed, variant, cfg, house, mesh, env = d.seed, d.variant, d.cfg, d.house, d.mesh, d.env
+    true, bufs, gestalt, ade, depth, scales = d.true, d.bufs, d.gestalt, d.ade, d.depth, d.scales
+    est, bpo, aligned, cloud = d.est, d.bpo, d.aligned, d.cloud
+    n = n_drawn = len(true)
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    r_world = scene_rng(seed, variant).spawn(7)[6]
+    sel = np.arange(n)
+    if not corrupt.is_clean():  # its own stream (a ninth child): the clean scene's draws stay as they were
+        parts = corrupt_parts(scene_rng(seed, variant).spawn(8)[7],
+                              SceneParts(gestalt, ade, depth, est, bpo, cloud, _hidden_vertices(true, bufs, house, cfg),
+                                         sel), corrupt, ade_house=[b.label == HOUSE for b in bufs])
+        gestalt, ade, depth, est, bpo, cloud, sel = (parts.gestalt, parts.ade, parts.depth, parts.colmap,
+                                                     parts.row_cams, parts.cloud, parts.views)
+        true, bufs, aligned, scales, n = [true[i] for i in sel], [bufs[i] for i in sel], aligned[sel], \
+            [scales[i] for i in sel], len(sel)
     rng = r_world
 
     # world frame: axis convention, random yaw about up, random offset
@@ -225,12 +295,15 @@ def make_scene(seed: int, variant: str = "2025", image_size: tuple[int, int] | N
     est_w = [_to_world(cam, A, o) for cam in est]
     bpo_w = [_to_world(cam, A, o) for cam in bpo]
 
-    ids = _image_ids(rng, n)  # sorted; view k gets ids[k]
-    pose_only = np.zeros(n, dtype=bool)
+    ids = _image_ids(rng, n_drawn)  # sorted; view k gets ids[k]
+    pose_only = np.zeros(n_drawn, dtype=bool)
     if variant == "2026":
-        pose_only = rng.random(n) < rng.uniform(*cfg.pose_only_prob)
+        pose_only = rng.random(n_drawn) < rng.uniform(*cfg.pose_only_prob)
         if pose_only.all():
-            pose_only[rng.integers(n)] = False
+            pose_only[rng.integers(n_drawn)] = False
+    ids, pose_only = [ids[i] for i in sel], pose_only[sel]  # the views a corruption kept
+    if variant == "2026" and pose_only.all():
+        pose_only[0] = False
     names = ids if variant == "2025" else [f"{i}.jpg" for i in ids]
     model = SparseModel(
         names=list(names), cameras=est_w, camera_of=np.zeros(n, dtype=np.int64) if variant == "2025" else np.arange(n),
