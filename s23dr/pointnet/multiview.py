@@ -15,7 +15,8 @@ Gaussian per ray on the point's perpendicular distance, ``sigma_i = pixel_sigma 
     (w0 I + sum_i w_i P_i) x = w0 x0 + sum_i w_i P_i c_i,    P_i = I - d_i d_i^T,
 
 with ``w = 1 / sigma^2``. Matches whose reprojection of the solution lies more than
-``gate_px`` from their dot are dropped and the system solved again (``iterations`` times).
+``gate_px`` from their dot are dropped, the worst of each vertex first, and the system solved
+again after each drop (``rejection``).
 A vertex keeps ``x0`` unless ``min_views`` views remain and the solution moved at most
 ``max_shift``. Everything is vectorised over (vertex, view) pairs.
 
@@ -61,7 +62,12 @@ class MultiViewConfig:
     pixel_sigma: float = 4.0  # px: dot centroid error, camera pose error included
     prior_sigma: float = 0.3  # m: the VertexNet estimate's error
     gate_px: float = 16.0  # px: matches whose reprojection error exceeds this are dropped
-    iterations: int = 2
+    #: how: "worst": per vertex the match of largest error beyond the gate, one at a time, solving again after
+    #: each (one wrong dot - a neighbour's, where the vertex's own is missing - then costs only itself);
+    #: "all": every match beyond the gate at once, ``iterations`` times (a wrong dot that pulls the solution
+    #: off takes the right ones with it, and the vertex goes untriangulated)
+    rejection: str = "worst"
+    iterations: int = 2  # rounds of the "all" rejection
     min_views: int = 2
     max_shift: float = 1.0  # m: a solution farther than this from x0 is not trusted
     # candidates from dots (dot_candidates; PointNetPipeline adds them to Stage 1's when ``candidates``)
@@ -191,16 +197,31 @@ def triangulate(scene: Scene, xyz: np.ndarray, cfg: MultiViewConfig = MultiViewC
     c, d, duv, view = c[dot], d[dot], dots.uv[dot], dots.view[dot]
     w, w0 = 1.0 / sigma**2, 1.0 / cfg.prior_sigma**2
     gate = cfg.gate_px * np.array([_px(v.colmap) for v in scene.views])[view]
-    keep = np.ones(len(vid), bool)
-    x = x0
-    for _ in range(max(1, cfg.iterations)):
-        x = _solve(x0, vid[keep], c[keep], d[keep], w[keep], w0)
+
+    def errors(x: np.ndarray) -> np.ndarray:
         err = np.full(len(vid), np.inf)
         for vi in np.unique(view):
             m = view == vi
             uv, _ = scene.views[vi].colmap.project(x[vid[m]])
             err[m] = np.linalg.norm(uv - duv[m], axis=1)
-        keep = np.nan_to_num(err, nan=np.inf) <= gate
+        return np.nan_to_num(err, nan=np.inf)
+
+    keep = np.ones(len(vid), bool)
+    if cfg.rejection == "all":
+        for _ in range(max(1, cfg.iterations)):
+            keep = errors(_solve(x0, vid[keep], c[keep], d[keep], w[keep], w0)) <= gate
+    elif cfg.rejection == "worst":
+        for _ in range(int(np.bincount(vid).max())):  # at most every match of a vertex, one at a time
+            err = errors(_solve(x0, vid[keep], c[keep], d[keep], w[keep], w0))
+            e = np.where(keep, err, -np.inf)
+            worst = np.full(len(x0), -np.inf)
+            np.maximum.at(worst, vid, e)
+            drop = keep & (err > gate) & (e >= worst[vid])
+            if not drop.any():
+                break
+            keep &= ~drop
+    else:
+        raise ValueError(f"rejection must be 'worst' or 'all', not {cfg.rejection!r}")
     x = _solve(x0, vid[keep], c[keep], d[keep], w[keep], w0)
     n_used = np.bincount(vid[keep], minlength=len(x0))
     ok = (n_used >= cfg.min_views) & (np.linalg.norm(x - x0, axis=1) <= cfg.max_shift)
