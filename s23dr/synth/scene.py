@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 from PIL import Image
@@ -214,8 +214,16 @@ def make_scene(seed: int, variant: str = "2025", image_size: tuple[int, int] | N
 def make_scenes(seed: int, variant: str, image_size: tuple[int, int] | None, cfg: SynthConfig,
                 corruptions: list[Corruption]) -> list[SynthScene]:
     """``make_scene(seed, variant, image_size, replace(cfg, corrupt=c))`` for each ``c``, the scene drawn once."""
-    drawn = _draw(seed, variant, image_size, cfg)
-    return [_assemble(drawn, c) for c in corruptions]
+    return list(iter_scenes(seed, variant, image_size, cfg, corruptions))
+
+
+def iter_scenes(seed: int, variant: str, image_size: tuple[int, int] | None, cfg: SynthConfig,
+                corruptions: Iterable[Corruption]) -> Iterator[SynthScene]:
+    """``make_scenes`` one row at a time (the scene drawn once, on the first row asked for)."""
+    drawn: _Drawn | None = None
+    for c in corruptions:
+        drawn = drawn or _draw(seed, variant, image_size, cfg)
+        yield _assemble(drawn, c)
 
 
 def _draw(seed: int, variant: str, image_size: tuple[int, int] | None, cfg: SynthConfig) -> _Drawn:
