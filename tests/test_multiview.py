@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from s23dr.colors import GESTALT
 from s23dr.geometry import Camera, look_at
@@ -61,6 +62,20 @@ def test_a_far_dot_is_not_matched_and_a_wrong_near_one_is_gated():
     assert np.linalg.norm(x[0] - TRUE[0]) < 0.05
     x, n_used = triangulate(scene, TRUE[:1] + 0.2, MultiViewConfig(match_m=0.1))
     assert n_used[0] == 0  # nothing matched within 0.1 m: the estimate is kept
+
+
+def test_one_wrong_dot_costs_only_itself():
+    # the vertex's own dot is missing in view 0 (hidden there) and a neighbour's dot 0.86 m away lies within
+    # match_m of the estimate: rejecting every match beyond the gate at once loses the two right ones with it
+    wrong = TRUE[0] + np.array([0.0, -0.5, -0.7])
+    scene = _scene([[wrong], TRUE[:1], TRUE[:1]], n_views=3)
+    x0 = TRUE[:1] + np.array([[-0.4, -0.2, -0.2]])
+    x, n_used = triangulate(scene, x0)
+    assert n_used[0] == 2 and np.linalg.norm(x[0] - TRUE[0]) < 0.05
+    x, n_used = triangulate(scene, x0, MultiViewConfig(rejection="all"))
+    assert n_used[0] == 0 and np.allclose(x, x0)  # untriangulated: kept only at the higher probability
+    with pytest.raises(ValueError):
+        triangulate(scene, x0, MultiViewConfig(rejection="median"))
 
 
 def test_no_dots_or_no_vertices():
