@@ -70,6 +70,9 @@ class MultiViewConfig:
     iterations: int = 2  # rounds of the "all" rejection
     min_views: int = 2
     max_shift: float = 1.0  # m: a solution farther than this from x0 is not trusted
+    #: m; 0 = off: a dot is matched only to the estimates whose projection lies nearest it, and to those within
+    #: this of them (one vertex's duplicates), so a vertex whose own dot is hidden does not take a neighbour's
+    ownership: float = 0.0
     # candidates from dots (dot_candidates; PointNetPipeline adds them to Stage 1's when ``candidates``)
     candidates: bool = False
     pair_gap: float = 0.25  # m: two rays this close meet
@@ -166,6 +169,20 @@ def _matches(scene: Scene, xyz: np.ndarray, dots: Dots, cfg: MultiViewConfig
     return np.concatenate(vid), np.concatenate(dot), np.concatenate(sigma)
 
 
+def _owned(scene: Scene, xyz: np.ndarray, dots: Dots, vid: np.ndarray, dot: np.ndarray, radius: float
+           ) -> np.ndarray:
+    """Per match (M,): whether its vertex is within ``radius`` of the estimate whose projection is nearest its dot."""
+    owner = np.full(len(dots.uv), -1, np.int64)
+    for vi, view in enumerate(scene.views):
+        sel = np.flatnonzero(dots.view == vi)
+        uv, z = view.colmap.project(xyz)
+        k = np.flatnonzero(np.isfinite(uv).all(axis=1) & (z > 1e-3))
+        if len(sel) and len(k):
+            owner[sel] = k[cKDTree(uv[k]).query(dots.uv[sel])[1]]
+    o = owner[dot]
+    return (o == vid) | ((o >= 0) & (np.linalg.norm(xyz[np.maximum(o, 0)] - xyz[vid], axis=1) <= radius))
+
+
 def _px(cam) -> float:
     """Pixels of this camera's image per pixel of a 1024-px-wide one."""
     return cam.width / 1024.0
@@ -191,6 +208,9 @@ def triangulate(scene: Scene, xyz: np.ndarray, cfg: MultiViewConfig = MultiViewC
         return x0.copy(), n_used
     dots = scene_dots(scene, cfg, depth=False) if dots is None else dots
     vid, dot, sigma = _matches(scene, x0, dots, cfg)
+    if cfg.ownership > 0 and len(vid):
+        own = _owned(scene, x0, dots, vid, dot, cfg.ownership)
+        vid, dot, sigma = vid[own], dot[own], sigma[own]
     if len(vid) == 0:
         return x0.copy(), n_used
     c, d = _rays(scene, dots)
