@@ -64,18 +64,40 @@ def test_a_far_dot_is_not_matched_and_a_wrong_near_one_is_gated():
     assert n_used[0] == 0  # nothing matched within 0.1 m: the estimate is kept
 
 
-def test_one_wrong_dot_costs_only_itself():
+def test_one_wrong_dot_costs_the_vertex_unless_the_worst_goes_first():
     # the vertex's own dot is missing in view 0 (hidden there) and a neighbour's dot 0.86 m away lies within
     # match_m of the estimate: rejecting every match beyond the gate at once loses the two right ones with it
     wrong = TRUE[0] + np.array([0.0, -0.5, -0.7])
     scene = _scene([[wrong], TRUE[:1], TRUE[:1]], n_views=3)
     x0 = TRUE[:1] + np.array([[-0.4, -0.2, -0.2]])
-    x, n_used = triangulate(scene, x0)
+    x, n_used = triangulate(scene, x0, MultiViewConfig(rejection="worst"))
     assert n_used[0] == 2 and np.linalg.norm(x[0] - TRUE[0]) < 0.05
-    x, n_used = triangulate(scene, x0, MultiViewConfig(rejection="all"))
+    x, n_used = triangulate(scene, x0)
     assert n_used[0] == 0 and np.allclose(x, x0)  # untriangulated: kept only at the higher probability
+    # the neighbour's estimate, kept, owns its dot: the vertex keeps its two right views
+    x, n_used = triangulate(scene, np.vstack([x0, wrong[None]]), MultiViewConfig(ownership=0.5))
+    assert n_used[0] == 2 and np.linalg.norm(x[0] - TRUE[0]) < 0.05
+    x, n_used = triangulate(scene, np.vstack([x0, wrong[None]]), MultiViewConfig(ownership=0.5),
+                            owners=np.array([True, False]))
+    assert n_used[0] == 0  # an estimate that is not kept owns nothing
     with pytest.raises(ValueError):
         triangulate(scene, x0, MultiViewConfig(rejection="median"))
+
+
+def test_a_hidden_vertex_does_not_take_its_neighbours_dots():
+    # vertex 0 is hidden in views 0 and 2, where only its neighbour's dot (2.4 m away) is drawn; that dot lies
+    # within match_m of vertex 0's estimate there, and two such wrong rays agree with each other well enough to
+    # pass the gate: without ownership the vertex is placed 0.67 m off (beyond the metric's 0.5 m)
+    a, b = TRUE[0], TRUE[0] + np.array([2.14, -0.9, -0.42])
+    scene = _scene([[b], [a, b], [b], [a, b]], n_views=4)
+    x0 = np.array([a + [0.2, 0.03, 0.0], b + [-0.14, 0.12, 0.06]])
+    x, n_used = triangulate(scene, x0, MultiViewConfig(ownership=0.0))
+    assert n_used[0] == 3 and np.linalg.norm(x[0] - a) > 0.5
+    x, n_used = triangulate(scene, x0, MultiViewConfig(ownership=1.5))
+    assert n_used.tolist() == [2, 4] and np.linalg.norm(x - np.array([a, b]), axis=1).max() < 0.05
+    # duplicates of one vertex (estimates within the radius) still share its dots
+    x, n_used = triangulate(scene, np.array([b + [0.2, 0.0, 0.0], b - [0.2, 0.0, 0.0]]), MultiViewConfig(ownership=1.5))
+    assert n_used.tolist() == [4, 4] and np.linalg.norm(x - b, axis=1).max() < 0.05
 
 
 def test_no_dots_or_no_vertices():

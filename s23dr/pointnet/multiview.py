@@ -8,15 +8,18 @@ the vertex.
 
 For each vertex estimate ``x0`` and each view: project ``x0`` with the view's COLMAP camera
 and take the nearest dot centroid (any vertex class) within ``match_m`` metres at the
-vertex's depth. Each match is a ray from the camera centre through the dot. The refined
+vertex's depth, and only where the dot is the estimate's own: where another estimate farther than
+``ownership`` metres projects nearer the dot, the dot is that one's (a vertex hidden in a view would
+otherwise take the dot of a neighbour the view shows, and two such wrong rays agree well enough to pass
+the gate). Each match is a ray from the camera centre through the dot. The refined
 vertex is the MAP point of a Gaussian prior ``N(x0, prior_sigma^2 I)`` and one isotropic
 Gaussian per ray on the point's perpendicular distance, ``sigma_i = pixel_sigma * z_i / f_i``:
 
     (w0 I + sum_i w_i P_i) x = w0 x0 + sum_i w_i P_i c_i,    P_i = I - d_i d_i^T,
 
 with ``w = 1 / sigma^2``. Matches whose reprojection of the solution lies more than
-``gate_px`` from their dot are dropped, the worst of each vertex first, and the system solved
-again after each drop (``rejection``).
+``gate_px`` from their dot are dropped and the system solved again (``rejection``: all of them at once,
+``iterations`` times, or the worst of each vertex one at a time).
 A vertex keeps ``x0`` unless ``min_views`` views remain and the solution moved at most
 ``max_shift``. Everything is vectorised over (vertex, view) pairs.
 
@@ -62,16 +65,18 @@ class MultiViewConfig:
     pixel_sigma: float = 4.0  # px: dot centroid error, camera pose error included
     prior_sigma: float = 0.3  # m: the VertexNet estimate's error
     gate_px: float = 16.0  # px: matches whose reprojection error exceeds this are dropped
-    #: how: "worst": per vertex the match of largest error beyond the gate, one at a time, solving again after
-    #: each (one wrong dot - a neighbour's, where the vertex's own is missing - then costs only itself);
-    #: "all": every match beyond the gate at once, ``iterations`` times (a wrong dot that pulls the solution
-    #: off takes the right ones with it, and the vertex goes untriangulated)
-    rejection: str = "worst"
+    #: how: "all": every match beyond the gate at once, ``iterations`` times, each round from all matches again
+    #: (a wrong dot that pulls the solution off can take the right ones with it, and the vertex goes
+    #: untriangulated); "worst": per vertex the match of largest error beyond the gate, one at a time, solving
+    #: again after each (one wrong dot then costs only itself, but two wrong dots that agree can outvote the
+    #: right ones, and a dropped match never comes back). On our validation splits the two are within noise
+    rejection: str = "all"
     iterations: int = 2  # rounds of the "all" rejection
     min_views: int = 2
     max_shift: float = 1.0  # m: a solution farther than this from x0 is not trusted
-    #: m; 0 = off: a dot is matched only to the estimates whose projection lies nearest it, and to those within
-    #: this of them (one vertex's duplicates), so a vertex whose own dot is hidden does not take a neighbour's
+    #: m; 0 = off: a dot is matched only to the estimate whose projection lies nearest it (of ``triangulate``'s
+    #: ``owners``) and to those within this of it (one vertex's duplicates), so that a vertex whose own dot is
+    #: hidden in a view does not take a neighbour's
     ownership: float = 0.0
     # candidates from dots (dot_candidates; PointNetPipeline adds them to Stage 1's when ``candidates``)
     candidates: bool = False
@@ -169,18 +174,20 @@ def _matches(scene: Scene, xyz: np.ndarray, dots: Dots, cfg: MultiViewConfig
     return np.concatenate(vid), np.concatenate(dot), np.concatenate(sigma)
 
 
-def _owned(scene: Scene, xyz: np.ndarray, dots: Dots, vid: np.ndarray, dot: np.ndarray, radius: float
-           ) -> np.ndarray:
-    """Per match (M,): whether its vertex is within ``radius`` of the estimate whose projection is nearest its dot."""
+def _owned(scene: Scene, xyz: np.ndarray, dots: Dots, vid: np.ndarray, dot: np.ndarray, radius: float,
+           owners: np.ndarray | None = None) -> np.ndarray:
+    """Per match (M,): whether its vertex is within ``radius`` of the estimate (of ``owners``) whose projection is
+    nearest its dot (True where no owner projects into the view)."""
     owner = np.full(len(dots.uv), -1, np.int64)
+    may = np.ones(len(xyz), bool) if owners is None else np.asarray(owners, bool)
     for vi, view in enumerate(scene.views):
         sel = np.flatnonzero(dots.view == vi)
         uv, z = view.colmap.project(xyz)
-        k = np.flatnonzero(np.isfinite(uv).all(axis=1) & (z > 1e-3))
+        k = np.flatnonzero(np.isfinite(uv).all(axis=1) & (z > 1e-3) & may)
         if len(sel) and len(k):
             owner[sel] = k[cKDTree(uv[k]).query(dots.uv[sel])[1]]
     o = owner[dot]
-    return (o == vid) | ((o >= 0) & (np.linalg.norm(xyz[np.maximum(o, 0)] - xyz[vid], axis=1) <= radius))
+    return (o == vid) | (o < 0) | (np.linalg.norm(xyz[np.maximum(o, 0)] - xyz[vid], axis=1) <= radius)
 
 
 def _px(cam) -> float:
@@ -200,8 +207,9 @@ def _solve(x0: np.ndarray, vid: np.ndarray, c: np.ndarray, d: np.ndarray, w: np.
 
 
 def triangulate(scene: Scene, xyz: np.ndarray, cfg: MultiViewConfig = MultiViewConfig(),
-                dots: Dots | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Refined vertices (V, 3) and the number of views each was triangulated from (V,; 0 = kept ``x0``)."""
+                dots: Dots | None = None, owners: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Refined vertices (V, 3) and the number of views each was triangulated from (V,; 0 = kept ``x0``);
+    ``owners`` (V,) bool: the estimates that may own a dot (``ownership``; default all)."""
     x0 = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     n_used = np.zeros(len(x0), np.int64)
     if len(x0) == 0:
@@ -209,7 +217,7 @@ def triangulate(scene: Scene, xyz: np.ndarray, cfg: MultiViewConfig = MultiViewC
     dots = scene_dots(scene, cfg, depth=False) if dots is None else dots
     vid, dot, sigma = _matches(scene, x0, dots, cfg)
     if cfg.ownership > 0 and len(vid):
-        own = _owned(scene, x0, dots, vid, dot, cfg.ownership)
+        own = _owned(scene, x0, dots, vid, dot, cfg.ownership, owners)
         vid, dot, sigma = vid[own], dot[own], sigma[own]
     if len(vid) == 0:
         return x0.copy(), n_used

@@ -208,9 +208,10 @@ class PointNetPipeline:
         xyz = cands.centers.copy()
         if cfg.apply_offsets:
             xyz += ctx.from_frame(np.clip(offset, -cfg.max_offset, cfg.max_offset))
-        if cfg.multiview is not None:
-            xyz, views = triangulate(ctx.scene, xyz, cfg.multiview)
-        return xyz, sigmoid(logit), views
+        prob = sigmoid(logit)
+        if cfg.multiview is not None:  # the dots belong to the candidates the threshold keeps (``ownership``)
+            xyz, views = triangulate(ctx.scene, xyz, cfg.multiview, owners=prob >= cfg.vertex_threshold)
+        return xyz, prob, views
 
     def vertex_outputs(self, net, patches) -> tuple[np.ndarray, np.ndarray]:
         """VertexNet offsets (K, 3) and logits (K,), averaged over ``tta_rotations`` turns about +z.

@@ -28,7 +28,7 @@ triangulation views and drop weak untriangulated vertices (``FUSED_MERGE``).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,11 @@ TTA_ROTATIONS = 4
 FUSED_TTA_ROTATIONS = 2
 #: the multi-view refinement of the ``-mv`` / ``-tuned`` variants
 MULTIVIEW = MultiViewConfig()
+#: the fused variants' refinement: a dot belongs to the kept vertex estimate whose projection lies nearest it
+#: and to the estimates within 1.5 m of that one (``MultiViewConfig.ownership``). Chosen among 1.0 / 1.5 / 2.0 m
+#: on the 60 + 60 tune scenes (2025 / 2026 mean HSS +0.013 / +0.009 over no ownership there, the best of the three
+#: on both); on the validation splits +0.014 / +0.015
+FUSED_MULTIVIEW = replace(MULTIVIEW, ownership=1.5)
 #: the tuned variants' fallback for scenes with fewer than two kept edges
 SPARSE_FALLBACK = "baseline-tuned"
 #: the Stage-1 route of the fused variants where ``entry.json`` names none: the shipped entry's
@@ -67,7 +72,7 @@ class Variant:
 
 
 _MV = {"tta_rotations": TTA_ROTATIONS, "multiview": MULTIVIEW}
-_FUSED_MV = {"tta_rotations": FUSED_TTA_ROTATIONS, "multiview": MULTIVIEW, **FUSED_MERGE}
+_FUSED_MV = {"tta_rotations": FUSED_TTA_ROTATIONS, "multiview": FUSED_MULTIVIEW, **FUSED_MERGE}
 
 VARIANTS: dict[str, Variant] = {
     "pointnet-noclass": Variant({"use_vertex_classifier": False, "use_edge_classifier": False}),
