@@ -235,7 +235,7 @@ def figure(summary: dict, methods: tuple[str, ...], path: Path) -> None:
                             color=colours[m], ls=style, marker="o", ms=3, capsize=2, lw=1.2,
                             label=f"{m} {v}")
         ax.set_title(n, fontsize=9)
-        ax.set_xticks([0, 1, 2, 3])
+        ax.set_xticks(range(1 + max((k[1] for d in summary.values() for m in d.values() for k in m), default=0)))
         ax.grid(alpha=0.3)
     for ax in axes.flat[len(names):]:
         ax.axis("off")
