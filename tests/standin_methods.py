@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -18,6 +19,18 @@ from s23dr.methods import register
 from s23dr.sample import Scene, Wireframe
 
 SLOW_SECONDS = 0.4
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "script.py"
+#: ``python -c`` code that runs script.py as __main__ after registering these methods (inherited by
+#: the forked workers); its arguments follow it
+RUNNER = (
+    "import runpy, sys\n"
+    f"sys.path[:0] = [{str(REPO)!r}, {str(REPO / 'tests')!r}]\n"
+    "import standin_methods\n"
+    f"sys.argv = [{str(SCRIPT)!r}] + sys.argv[1:]\n"
+    f"runpy.run_path({str(SCRIPT)!r}, run_name='__main__')\n"
+)
 
 
 class _Standin:

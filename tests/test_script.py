@@ -15,17 +15,8 @@ import pytest
 
 from rowfactory import corrupt_zip, tiny_row
 from s23dr.data import write_shards
+from standin_methods import REPO, RUNNER, SCRIPT
 
-REPO = Path(__file__).resolve().parents[1]
-SCRIPT = REPO / "script.py"
-# runs script.py as __main__ after registering the stand-in methods (inherited by forked workers)
-RUNNER = (
-    "import runpy, sys\n"
-    f"sys.path[:0] = [{str(REPO)!r}, {str(REPO / 'tests')!r}]\n"
-    "import standin_methods\n"
-    f"sys.argv = [{str(SCRIPT)!r}] + sys.argv[1:]\n"
-    f"runpy.run_path({str(SCRIPT)!r}, run_name='__main__')\n"
-)
 COLUMNS = ["order_id", "wf_vertices", "wf_edges", "wf_classifications"]
 
 

@@ -16,17 +16,8 @@ import numpy as np
 from rowfactory import tiny_row
 from s23dr.data import write_shards
 from s23dr.submission import empty_row, read_rows
+from standin_methods import RUNNER
 
-REPO = Path(__file__).resolve().parents[1]
-SCRIPT = REPO / "script.py"
-# script.py as __main__ after registering the stand-in methods (inherited by the forked workers)
-RUNNER = (
-    "import runpy, sys\n"
-    f"sys.path[:0] = [{str(REPO)!r}, {str(REPO / 'tests')!r}]\n"
-    "import standin_methods\n"
-    f"sys.argv = [{str(SCRIPT)!r}] + sys.argv[1:]\n"
-    f"runpy.run_path({str(SCRIPT)!r}, run_name='__main__')\n"
-)
 N_SCENES = 16
 KILLS = 3
 NAMES = ("submission.parquet", "submission.json")
