@@ -261,6 +261,36 @@ def _fit_inverse_depth(s: np.ndarray, z: np.ndarray, cfg: Lines3DConfig, rng: np
     return float(aa), float(bb), use
 
 
+def _stroke_support(uv: np.ndarray, p0: np.ndarray, p1: np.ndarray, u: np.ndarray, nrm: np.ndarray,
+                    length: np.ndarray, sup: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The (stroke, point) pairs where point ``uv`` (N, 2) lies within ``sup`` of stroke ``p0``-``p1`` (S, 2; unit
+    direction ``u``, normal ``nrm``, ``length``): stroke ids, point ids (stroke-major, points ascending) and the
+    points' positions along their strokes. Only the points whose x falls in a stroke's box grown by more than
+    ``sup * sqrt(2)`` are tested (a sorted x and two ``searchsorted``), with the same arithmetic as the test of
+    every pair, so the pairs and positions are those of the full (S, N) test."""
+    z = np.zeros(0, np.int64)
+    if not len(uv) or not len(p0):
+        return z, z, np.zeros(0)
+    margin = 1.5 * sup + 1.0
+    ox = np.argsort(uv[:, 0], kind="stable")
+    xs = uv[ox, 0]
+    lo = np.searchsorted(xs, np.minimum(p0[:, 0], p1[:, 0]) - margin, "left")
+    hi = np.searchsorted(xs, np.maximum(p0[:, 0], p1[:, 0]) + margin, "right")
+    n = np.maximum(hi - lo, 0)
+    si = np.repeat(np.arange(len(p0)), n)
+    pi = ox[np.arange(len(si)) - np.repeat(np.cumsum(n) - n - lo, n)]
+    y = uv[pi, 1]
+    near = (y >= np.minimum(p0[si, 1], p1[si, 1]) - margin) & (y <= np.maximum(p0[si, 1], p1[si, 1]) + margin)
+    si, pi = si[near], pi[near]
+    rel = uv[pi] - p0[si]
+    s = rel[:, 0] * u[si, 0] + rel[:, 1] * u[si, 1]
+    t = rel[:, 0] * nrm[si, 0] + rel[:, 1] * nrm[si, 1]
+    hit = (np.abs(t) <= sup) & (s >= -sup) & (s <= length[si] + sup)
+    si, pi, s = si[hit], pi[hit], s[hit]
+    order = np.lexsort((pi, si))
+    return si[order], pi[order], s[order]
+
+
 def view_segments(view: View, xyz: np.ndarray, fit: DepthFit | None, view_index: int,
                   cfg: Lines3DConfig = Lines3DConfig(), strokes: Strokes2D | None = None) -> Segments3D:
     """The view's strokes (``view_strokes`` unless given) lifted to 3D segments by the depths along them."""
@@ -280,14 +310,10 @@ def view_segments(view: View, xyz: np.ndarray, fit: DepthFit | None, view_index:
         uv, z = cam.project(xyz[obs])
         ok = cam.in_image(uv, z) & np.isfinite(uv).all(axis=1)
         uv, z = uv[ok], z[ok]
-        rel = uv[None] - st.p0[:, None]  # (S, N, 2)
-        s = np.einsum("snk,sk->sn", rel, u)
-        t = np.einsum("snk,sk->sn", rel, nrm)
         sup = cfg.support_px * k
-        hit = (np.abs(t) <= sup) & (s >= -sup) & (s <= length[:, None] + sup)
-        si, pi = np.nonzero(hit)
+        si, pi, s = _stroke_support(uv, st.p0, st.p1, u, nrm, length, sup)
         sid_parts.append(si)
-        s_parts.append(s[si, pi])
+        s_parts.append(s)
         z_parts.append(z[pi])
     if cfg.use_depth and fit is not None:
         step = cfg.depth_step_px * k
