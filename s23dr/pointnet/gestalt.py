@@ -180,12 +180,45 @@ def blob_stats(seg: np.ndarray, rgb: tuple[int, int, int]) -> tuple[np.ndarray, 
 
 
 def blob_depths(depth: np.ndarray, stats: np.ndarray, grow: int, percentile: float) -> np.ndarray:
-    """Per blob (stats rows), ``percentile`` of the valid (> 0) depths in its box grown by ``grow`` px; 0 if none."""
+    """Per blob (stats rows), ``percentile`` of the valid (> 0) depths in its box grown by ``grow`` px; 0 if none.
+
+    Every box's pixels are gathered at once and sorted by blob, then by depth; each blob's percentile is
+    ``np.percentile``'s linear rule worked out on its sorted depths (the same index, weight and interpolation
+    in the depths' dtype), so the values are those of ``np.percentile`` on each box's valid depths."""
     h, w = depth.shape
-    out = np.zeros(len(stats))
-    for k, (x0, y0, bw, bh, _area) in enumerate(stats):
-        win = depth[max(y0 - grow, 0): min(y0 + bh + grow, h), max(x0 - grow, 0): min(x0 + bw + grow, w)]
-        valid = win[win > 0]
-        if len(valid):
-            out[k] = np.percentile(valid, percentile)
+    n = len(stats)
+    out = np.zeros(n)
+    if n == 0:
+        return out
+    st = np.asarray(stats, dtype=np.int64)
+    x0, y0 = np.maximum(st[:, 0] - grow, 0), np.maximum(st[:, 1] - grow, 0)
+    bw = np.maximum(np.minimum(st[:, 0] + st[:, 2] + grow, w) - x0, 0)
+    bh = np.maximum(np.minimum(st[:, 1] + st[:, 3] + grow, h) - y0, 0)
+    size = bw * bh
+    blob = np.repeat(np.arange(n), size)
+    k = np.arange(len(blob)) - np.repeat(np.cumsum(size) - size, size)
+    wb = bw[blob]
+    vals = depth[y0[blob] + k // wb, x0[blob] + k % wb]
+    valid = vals > 0
+    vals, blob = vals[valid], blob[valid]
+    vals = vals[np.lexsort((vals, blob))]  # blob-major (blob ids were ascending), ascending depth within
+    count = np.bincount(blob, minlength=n)
+    has = np.flatnonzero(count)
+    if not len(has):
+        return out
+    cnt = count[has]
+    start = (np.cumsum(count) - count)[has]
+    vi = (cnt - 1) * np.true_divide(percentile, 100)  # np.percentile's "linear" virtual index
+    prev = np.floor(vi)
+    top = vi >= cnt - 1  # at or past the last value: the last value, weight from index -1 (as numpy)
+    gamma = vi - np.where(top, -1.0, prev)
+    i_prev = np.where(top, cnt - 1, prev.astype(np.int64))
+    i_next = np.where(top, cnt - 1, prev.astype(np.int64) + 1)
+    a, b = vals[start + i_prev], vals[start + i_next]
+    g = gamma.astype(vals.dtype)
+    diff = b - a
+    res = a + diff * g
+    hi = gamma >= 0.5
+    res[hi] = (b - diff * (1 - gamma).astype(vals.dtype))[hi]
+    out[has] = res
     return out
