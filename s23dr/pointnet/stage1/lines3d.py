@@ -577,10 +577,19 @@ def line_candidates(scene: Scene, existing: np.ndarray, cfg: Lines3DConfig = Lin
     if cfg.max_new is not None:
         rank = rank[: cfg.max_new]
     centres, views = centres[rank], views[rank]
-    xyz = np.asarray(scene.points.xyz)
-    members = ([np.asarray(m, np.int64) for m in cKDTree(xyz).query_ball_point(centres, cfg.member_radius)]
-               if len(xyz) and len(centres) else [np.zeros(0, np.int64) for _ in range(len(centres))])
-    return centres, members, views
+    return centres, _members(np.asarray(scene.points.xyz, dtype=np.float64), centres, cfg.member_radius), views
+
+
+def _members(xyz: np.ndarray, centres: np.ndarray, radius: float) -> list[np.ndarray]:
+    """Per centre, the indices (ascending) of the points within ``radius`` of it: the squared distances summed
+    over x, y, z in that order against ``radius ** 2``, as a KD-tree's ball query tests them, without building a
+    tree of the whole cloud for the few centres (at most ``max_new``)."""
+    r2 = radius * radius
+    out = []
+    for c in centres:
+        d = xyz - c
+        out.append(np.flatnonzero(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] <= r2))
+    return out
 
 
 #: class-vote columns this source adds after the vertex classes: ``line_end``
