@@ -134,34 +134,130 @@ def colour_mask(seg: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
     return cv2.compare(gestalt_classes(seg), idx, cv2.CMP_EQ)
 
 
+def pixel_components(ys: np.ndarray, xs: np.ndarray, x0: int, y0: int) -> tuple[int, np.ndarray]:
+    """8-connected components of the distinct pixels ``ys``, ``xs``: their count plus one (the background, as
+    ``cv2.connectedComponents`` counts) and each pixel's label (1..), numbered as ``cv2.connectedComponents``
+    numbers them in a mask of these pixels whose corner is ``(x0, y0)``: by the first 2x2 block of the mask (in
+    raster order of the blocks) that each component touches (cv2 labels 8-connected components block by block,
+    and the pixels of a 2x2 block are all neighbours). The neighbours are found among the pixels themselves
+    (sorted keys), so the cost is the pixels', not the mask's area."""
+    n = len(ys)
+    if n == 0:
+        return 1, np.zeros(0, np.int64)
+    ys, xs = np.asarray(ys, np.int64), np.asarray(xs, np.int64)
+    stride = int(xs.max()) + 3  # a guard column: x - 1 and x + 1 never wrap to another row
+    key = ys * stride + (xs + 1)
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    src, dst = [], []
+    for off in (1, stride - 1, stride, stride + 1):  # right, down-left, down, down-right
+        q = key + off
+        pos = np.minimum(np.searchsorted(key, q), n - 1)
+        hit = key[pos] == q
+        src.append(np.flatnonzero(hit))
+        dst.append(pos[hit])
+    src, dst = np.concatenate(src), np.concatenate(dst)
+    root = np.arange(n)  # each pixel's smallest known pixel of its component: hook along edges, then jump
+    while True:
+        low = np.minimum(root[src], root[dst])
+        nxt = root.copy()
+        np.minimum.at(nxt, src, low)
+        np.minimum.at(nxt, dst, low)
+        nxt = nxt[nxt]
+        if np.array_equal(nxt, root):
+            break
+        root = nxt
+    heads, comp = np.unique(root, return_inverse=True)
+    n_comp = len(heads)
+    ys_s, xs_s = ys[order], xs[order]
+    blocks_per_row = (int(xs.max()) - x0) // 2 + 1
+    block = ((ys_s - y0) // 2) * blocks_per_row + (xs_s - x0) // 2
+    first = np.full(n_comp, np.iinfo(np.int64).max)
+    np.minimum.at(first, comp, block)
+    rank = np.empty(n_comp, np.int64)
+    rank[np.argsort(first)] = np.arange(n_comp)  # a block lies in one component: the firsts are distinct
+    labels = np.empty(n, np.int64)
+    labels[order] = rank[comp] + 1
+    return n_comp + 1, labels
+
+
+def _pixel_blob_stats(ys: np.ndarray, xs: np.ndarray, labels: np.ndarray, n: int
+                      ) -> tuple[np.ndarray, np.ndarray] | None:
+    """``cv2.connectedComponentsWithStats``' stats (n, 5) int32 and centroids (n, 2) of the pixels' bounding-box mask
+    labelled ``labels`` (``pixel_components``), in image coordinates (the box's corner added after, as
+    ``colour_blobs`` does to cv2's); None when the box has no background pixel (cv2's row 0 then is not defined
+    here)."""
+    x0, y0 = int(xs.min()), int(ys.min())
+    cw, ch = int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1
+    bg = cw * ch - len(ys)
+    if bg <= 0:
+        return None
+    lx, ly = xs - x0, ys - y0
+    order = np.argsort(labels, kind="stable")
+    lab_s = labels[order]
+    starts = np.searchsorted(lab_s, np.arange(1, n))
+    area = np.diff(np.append(starts, len(lab_s)))
+    xo, yo = lx[order], ly[order]
+    stats = np.zeros((n, 5), np.int32)
+    xmin, ymin = np.minimum.reduceat(xo, starts), np.minimum.reduceat(yo, starts)
+    stats[1:, 0], stats[1:, 1] = xmin, ymin
+    stats[1:, 2] = np.maximum.reduceat(xo, starts) - xmin + 1
+    stats[1:, 3] = np.maximum.reduceat(yo, starts) - ymin + 1
+    stats[1:, 4] = area
+    sx, sy = np.add.reduceat(xo, starts), np.add.reduceat(yo, starts)
+    cents = np.zeros((n, 2))
+    cents[1:, 0] = sx / area
+    cents[1:, 1] = sy / area
+    # the background: the box's pixels not in a blob
+    cols = np.flatnonzero(np.bincount(lx, minlength=cw) < ch)
+    rows = np.flatnonzero(np.bincount(ly, minlength=ch) < cw)
+    stats[0] = (cols[0], rows[0], cols[-1] - cols[0] + 1, rows[-1] - rows[0] + 1, bg)
+    cents[0, 0] = (ch * (cw * (cw - 1) // 2) - int(lx.sum())) / bg
+    cents[0, 1] = (cw * (ch * (ch - 1) // 2) - int(ly.sum())) / bg
+    stats[:, 0] += x0
+    stats[:, 1] += y0
+    return stats, cents + [x0, y0]
+
+
 def colour_blobs(seg: np.ndarray, rgb: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """8-connected blobs of colour ``rgb`` in ``seg`` (H, W, 3).
 
     Returns the label image (H, W) int32 (0 = no blob), ``cv2`` stats (n, 5: x, y, w, h, area)
-    and centroids (n, 2) in image coordinates, row 0 being the background. Only the bounding box
-    of the colour is labelled, which is what makes it fast on mostly empty masks.
+    and centroids (n, 2) in image coordinates, row 0 being the background. A sparse class is
+    labelled from its own pixels (``pixel_components``: cv2's labels, stats and centroids of its
+    bounding box, at the pixels' cost); any other colour by ``cv2`` on its bounding box.
     """
     h, w = seg.shape[:2]
     lab = np.zeros((h, w), dtype=np.int32)
     pix = class_pixels(seg, _COLOUR_INDEX.get(tuple(int(v) for v in rgb), -1)) \
         if seg.dtype == np.uint8 and seg.ndim == 3 and seg.shape[2] == 3 else None
-    if pix is not None:  # the class's own pixels: no pass over the whole image
-        box = pixel_crop(*pix) if len(pix[0]) else None
+    done = None
+    if pix is not None and len(pix[0]):  # the class's own pixels: no pass over the whole image
+        ys, xs = pix
+        n, labels = pixel_components(ys, xs, int(xs.min()), int(ys.min()))
+        done = _pixel_blob_stats(ys, xs, labels, n)
+        if done is not None:
+            lab[ys, xs] = labels
+    if done is not None:
+        stats, cents = done
     else:
-        full = colour_mask(seg, rgb)
-        bx, by, bw, bh = cv2.boundingRect(full)
-        box = (full[by:by + bh, bx:bx + bw], bx, by) if bw and bh else None
-    if box is None:
-        stats, cents = np.zeros((1, 5), np.int32), np.zeros((1, 2))
-    else:
-        mask, bx, by = box
-        bh, bw = mask.shape
-        _n, crop, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
-        lab[by:by + bh, bx:bx + bw] = crop
-        stats = stats.copy()
-        stats[:, 0] += bx
-        stats[:, 1] += by
-        cents = cents + [bx, by]
+        if pix is not None:
+            box = pixel_crop(*pix) if len(pix[0]) else None
+        else:
+            full = colour_mask(seg, rgb)
+            bx, by, bw, bh = cv2.boundingRect(full)
+            box = (full[by:by + bh, bx:bx + bw], bx, by) if bw and bh else None
+        if box is None:
+            stats, cents = np.zeros((1, 5), np.int32), np.zeros((1, 2))
+        else:
+            mask, bx, by = box
+            bh, bw = mask.shape
+            _n, crop, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
+            lab[by:by + bh, bx:bx + bw] = crop
+            stats = stats.copy()
+            stats[:, 0] += bx
+            stats[:, 1] += by
+            cents = cents + [bx, by]
     cache = image_cache(seg)
     if cache is not None:
         cache[("blob_stats", tuple(int(v) for v in rgb))] = (stats, cents)
