@@ -300,3 +300,133 @@ def test_unique_sorted_equals_np_unique(n):
     assert np.array_equal(got, np.unique(a)) and got.dtype == a.dtype
     m = rng.integers(0, 9, (n, 2))
     assert np.array_equal(unique_sorted(m), np.unique(m))  # flattened, as np.unique
+
+
+def _component_masks(rng: np.random.Generator, n: int):
+    """Random masks: scattered dots, strokes, noise and blocky regions, of odd and even sizes."""
+    for t in range(n):
+        h, w = int(rng.integers(1, 300)), int(rng.integers(1, 400))
+        m = np.zeros((h, w), np.uint8)
+        kind = t % 4
+        if kind == 0:
+            m[rng.uniform(size=(h, w)) < rng.uniform(0.001, 0.6)] = 255
+        elif kind == 1:
+            for _ in range(int(rng.integers(1, 60))):
+                cv2.circle(m, (int(rng.integers(0, w)), int(rng.integers(0, h))), int(rng.integers(0, 8)), 255, -1)
+        elif kind == 2:
+            for _ in range(int(rng.integers(1, 20))):
+                a, b = rng.integers(0, [w, h], 2), rng.integers(0, [w, h], 2)
+                cv2.line(m, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), 255, int(rng.integers(1, 4)))
+        else:
+            small = (rng.uniform(size=(max(h // 5, 1), max(w // 5, 1))) < 0.3).astype(np.uint8) * 255
+            m = cv2.resize(small, (w, h), interpolation=cv2.INTER_NEAREST)
+        yield m
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_pixel_components_number_the_components_as_cv2(threads):
+    """The labels from the pixels alone are cv2's on the mask (its block-by-block numbering), crops included."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    try:
+        rng = np.random.default_rng(threads)
+        checked = 0
+        for m in _component_masks(rng, 300):
+            ys, xs = np.nonzero(m)
+            n, lab = cv2.connectedComponents(m, connectivity=8, ltype=cv2.CV_32S)
+            got = gestalt_mod.pixel_components(ys, xs, 0, 0, max_rounds=10_000)
+            assert got is not None and got[0] == n and np.array_equal(got[1], lab[ys, xs])
+            if len(ys):  # a crop at the pixels' box: labels relative to its corner
+                crop, x0, y0 = gestalt_mod.pixel_crop(ys, xs)
+                n_c, lab_c = cv2.connectedComponents(crop, connectivity=8, ltype=cv2.CV_32S)
+                got = gestalt_mod.pixel_components(ys, xs, x0, y0, max_rounds=10_000)
+                assert got[0] == n_c and np.array_equal(got[1], lab_c[ys - y0, xs - x0])
+            checked += 1
+        assert checked == 300
+    finally:
+        cv2.setNumThreads(before)
+
+
+def test_colour_blobs_of_dots_are_cv2s_to_the_bit():
+    """Dots of the vertex classes: the label image, stats (the background row too) and centroids of cv2 on the
+    class's bounding box, exactly; a box with no background pixel goes to cv2 itself."""
+    rng = np.random.default_rng(4)
+    cols = [tuple(GESTALT[n]) for n in VERTEX_CLASSES]
+    for t in range(60):
+        h, w = int(rng.integers(8, 400)), int(rng.integers(8, 500))
+        img = np.zeros((h, w, 3), np.uint8)
+        for _ in range(int(rng.integers(0, 60))):
+            cv2.circle(img, (int(rng.integers(0, w)), int(rng.integers(0, h))), int(rng.integers(0, 9)),
+                       cols[int(rng.integers(len(cols)))], -1)
+        if t == 0:
+            img[:] = cols[0]
+        for rgb in cols:
+            mask = cv2.inRange(img, np.uint8(rgb), np.uint8(rgb))
+            lab_ref = np.zeros(mask.shape, np.int32)
+            bx, by, bw, bh = cv2.boundingRect(mask)
+            lab, stats, cents = gestalt_mod.colour_blobs(img.copy(), rgb)
+            if not bw:
+                assert not lab.any() and len(stats) == 1
+                continue
+            _n, crop, st, ce = cv2.connectedComponentsWithStats(mask[by:by + bh, bx:bx + bw], connectivity=8,
+                                                                ltype=cv2.CV_32S)
+            lab_ref[by:by + bh, bx:bx + bw] = crop
+            st = st.copy()
+            st[:, 0] += bx
+            st[:, 1] += by
+            assert np.array_equal(lab, lab_ref) and stats.dtype == st.dtype and np.array_equal(stats, st)
+            assert np.array_equal(cents, ce + [bx, by], equal_nan=True)
+
+
+def test_blob_depths_equal_np_percentile_per_box():
+    rng = np.random.default_rng(5)
+    for t in range(400):
+        h, w = int(rng.integers(3, 90)), int(rng.integers(3, 90))
+        dtype = np.float32 if t % 4 else np.float64
+        depth = (rng.uniform(0.5, 40, (h, w)) * (rng.uniform(size=(h, w)) > rng.uniform())).astype(dtype)
+        if t % 5 == 0:
+            depth = np.round(depth, 1).astype(dtype)  # ties
+        k = int(rng.integers(0, 10))
+        stats = np.column_stack([rng.integers(0, w, k), rng.integers(0, h, k), rng.integers(1, 30, (k, 2)),
+                                 rng.integers(1, 99, k)]).astype(np.int32).reshape(-1, 5)
+        grow, q = int(rng.integers(0, 5)), float(rng.choice([25.0, 10.0, 50.0, 33.3, 0.0, 100.0]))
+        want = np.zeros(k)
+        for i, (x0, y0, bw, bh, _a) in enumerate(stats):
+            win = depth[max(y0 - grow, 0): min(y0 + bh + grow, h), max(x0 - grow, 0): min(x0 + bw + grow, w)]
+            if (win > 0).any():
+                want[i] = np.percentile(win[win > 0], q)
+        assert np.array_equal(gestalt_mod.blob_depths(depth, stats, grow, q), want)
+
+
+def test_stroke_support_equals_the_test_of_every_pair():
+    from s23dr.pointnet.stage1.lines3d import _stroke_support
+
+    rng = np.random.default_rng(6)
+    for t in range(100):
+        s, n = int(rng.integers(1, 50)), int(rng.integers(0, 3000))
+        uv, p0 = rng.uniform(0, 768, (n, 2)), rng.uniform(0, 768, (s, 2))
+        p1 = p0 + rng.normal(0, 80, (s, 2))
+        if t % 3 == 0:
+            p1[:, 0] = p0[:, 0]  # vertical strokes
+        d = p1 - p0
+        length = np.linalg.norm(d, axis=1)
+        u = d / np.maximum(length, 1e-9)[:, None]
+        nrm = np.column_stack([-u[:, 1], u[:, 0]])
+        rel = uv[None] - p0[:, None]
+        along, across = np.einsum("snk,sk->sn", rel, u), np.einsum("snk,sk->sn", rel, nrm)
+        si, pi = np.nonzero((np.abs(across) <= 4.5) & (along >= -4.5) & (along <= length[:, None] + 4.5))
+        a, b, c = _stroke_support(uv, p0, p1, u, nrm, length, 4.5)
+        assert np.array_equal(a, si) and np.array_equal(b, pi) and np.array_equal(c, along[si, pi])
+
+
+def test_line_members_equal_the_ball_query():
+    from scipy.spatial import cKDTree
+
+    from s23dr.pointnet.stage1.lines3d import _members
+
+    rng = np.random.default_rng(7)
+    for t in range(30):
+        xyz = rng.normal(0, 3, (int(rng.integers(1, 20000)), 3))
+        centres = rng.normal(0, 3, (int(rng.integers(1, 16)), 3))
+        want = cKDTree(xyz).query_ball_point(centres, 0.5)
+        assert all(np.array_equal(np.asarray(a, np.int64), b) for a, b in zip(want, _members(xyz, centres, 0.5)))

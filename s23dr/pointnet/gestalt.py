@@ -134,13 +134,16 @@ def colour_mask(seg: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
     return cv2.compare(gestalt_classes(seg), idx, cv2.CMP_EQ)
 
 
-def pixel_components(ys: np.ndarray, xs: np.ndarray, x0: int, y0: int) -> tuple[int, np.ndarray]:
+def pixel_components(ys: np.ndarray, xs: np.ndarray, x0: int, y0: int, max_rounds: int = 32
+                     ) -> tuple[int, np.ndarray] | None:
     """8-connected components of the distinct pixels ``ys``, ``xs``: their count plus one (the background, as
     ``cv2.connectedComponents`` counts) and each pixel's label (1..), numbered as ``cv2.connectedComponents``
     numbers them in a mask of these pixels whose corner is ``(x0, y0)``: by the first 2x2 block of the mask (in
     raster order of the blocks) that each component touches (cv2 labels 8-connected components block by block,
     and the pixels of a 2x2 block are all neighbours). The neighbours are found among the pixels themselves
-    (sorted keys), so the cost is the pixels', not the mask's area."""
+    (sorted keys) and joined by rounds of min-label hooking and pointer jumping, so the cost is the pixels', not
+    the mask's area, for compact blobs (the vertex dots); None after ``max_rounds`` rounds (long strokes: cv2's
+    pass over the box is cheaper there)."""
     n = len(ys)
     if n == 0:
         return 1, np.zeros(0, np.int64)
@@ -158,7 +161,7 @@ def pixel_components(ys: np.ndarray, xs: np.ndarray, x0: int, y0: int) -> tuple[
         dst.append(pos[hit])
     src, dst = np.concatenate(src), np.concatenate(dst)
     root = np.arange(n)  # each pixel's smallest known pixel of its component: hook along edges, then jump
-    while True:
+    for _ in range(max_rounds):
         low = np.minimum(root[src], root[dst])
         nxt = root.copy()
         np.minimum.at(nxt, src, low)
@@ -167,6 +170,8 @@ def pixel_components(ys: np.ndarray, xs: np.ndarray, x0: int, y0: int) -> tuple[
         if np.array_equal(nxt, root):
             break
         root = nxt
+    else:
+        return None
     heads, comp = np.unique(root, return_inverse=True)
     n_comp = len(heads)
     ys_s, xs_s = ys[order], xs[order]
@@ -234,10 +239,10 @@ def colour_blobs(seg: np.ndarray, rgb: tuple[int, int, int]) -> tuple[np.ndarray
     done = None
     if pix is not None and len(pix[0]):  # the class's own pixels: no pass over the whole image
         ys, xs = pix
-        n, labels = pixel_components(ys, xs, int(xs.min()), int(ys.min()))
-        done = _pixel_blob_stats(ys, xs, labels, n)
+        found = pixel_components(ys, xs, int(xs.min()), int(ys.min()))
+        done = _pixel_blob_stats(ys, xs, found[1], found[0]) if found is not None else None
         if done is not None:
-            lab[ys, xs] = labels
+            lab[ys, xs] = found[1]
     if done is not None:
         stats, cents = done
     else:
