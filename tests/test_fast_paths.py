@@ -347,9 +347,12 @@ def test_pixel_components_number_the_components_as_cv2(threads):
         cv2.setNumThreads(before)
 
 
-def test_colour_blobs_of_dots_are_cv2s_to_the_bit():
+def test_colour_blobs_of_dots_are_cv2s_to_the_bit(monkeypatch):
     """Dots of the vertex classes: the label image, stats (the background row too) and centroids of cv2 on the
     class's bounding box, exactly; a box with no background pixel goes to cv2 itself."""
+    calls = []
+    labelled = gestalt_mod.pixel_components
+    monkeypatch.setattr(gestalt_mod, "pixel_components", lambda *a, **k: calls.append(1) or labelled(*a, **k))
     rng = np.random.default_rng(4)
     cols = [tuple(GESTALT[n]) for n in VERTEX_CLASSES]
     for t in range(60):
@@ -376,6 +379,7 @@ def test_colour_blobs_of_dots_are_cv2s_to_the_bit():
             st[:, 1] += by
             assert np.array_equal(lab, lab_ref) and stats.dtype == st.dtype and np.array_equal(stats, st)
             assert np.array_equal(cents, ce + [bx, by], equal_nan=True)
+    assert len(calls) > 50  # most of the dot classes went the pixels' way
 
 
 def test_blob_depths_equal_np_percentile_per_box():

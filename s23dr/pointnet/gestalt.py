@@ -134,6 +134,11 @@ def colour_mask(seg: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
     return cv2.compare(gestalt_classes(seg), idx, cv2.CMP_EQ)
 
 
+#: ``colour_blobs`` labels a class from its pixels when they fill at most 1 / this of their bounding box (beyond,
+#: cv2's pass over the box costs less than the rounds of ``pixel_components``)
+_SPARSE_SHARE = 32
+
+
 def pixel_components(ys: np.ndarray, xs: np.ndarray, x0: int, y0: int, max_rounds: int = 32
                      ) -> tuple[int, np.ndarray] | None:
     """8-connected components of the distinct pixels ``ys``, ``xs``: their count plus one (the background, as
@@ -228,17 +233,19 @@ def colour_blobs(seg: np.ndarray, rgb: tuple[int, int, int]) -> tuple[np.ndarray
     """8-connected blobs of colour ``rgb`` in ``seg`` (H, W, 3).
 
     Returns the label image (H, W) int32 (0 = no blob), ``cv2`` stats (n, 5: x, y, w, h, area)
-    and centroids (n, 2) in image coordinates, row 0 being the background. A sparse class is
-    labelled from its own pixels (``pixel_components``: cv2's labels, stats and centroids of its
-    bounding box, at the pixels' cost); any other colour by ``cv2`` on its bounding box.
+    and centroids (n, 2) in image coordinates, row 0 being the background. A sparse class whose
+    pixels fill little of their bounding box (``_SPARSE_SHARE``) is labelled from its own pixels
+    (``pixel_components``: cv2's labels, stats and centroids of that box, at the pixels' cost); any
+    other colour by ``cv2`` on its bounding box.
     """
     h, w = seg.shape[:2]
     lab = np.zeros((h, w), dtype=np.int32)
     pix = class_pixels(seg, _COLOUR_INDEX.get(tuple(int(v) for v in rgb), -1)) \
         if seg.dtype == np.uint8 and seg.ndim == 3 and seg.shape[2] == 3 else None
     done = None
-    if pix is not None and len(pix[0]):  # the class's own pixels: no pass over the whole image
-        ys, xs = pix
+    if pix is not None and len(pix[0]) and len(pix[0]) * _SPARSE_SHARE <= \
+            (int(pix[1].max()) - int(pix[1].min()) + 1) * (int(pix[0].max()) - int(pix[0].min()) + 1):
+        ys, xs = pix  # a few pixels in a large box (dots): labelled from the pixels, at their cost
         found = pixel_components(ys, xs, int(xs.min()), int(ys.min()))
         done = _pixel_blob_stats(ys, xs, found[1], found[0]) if found is not None else None
         if done is not None:
