@@ -431,6 +431,6 @@ def test_line_members_equal_the_ball_query():
     rng = np.random.default_rng(7)
     for t in range(30):
         xyz = rng.normal(0, 3, (int(rng.integers(1, 20000)), 3))
-        centres = rng.normal(0, 3, (int(rng.integers(1, 16)), 3))
+        centres = rng.normal(0, 3, (int(rng.integers(1, 16)) if t % 5 else 40, 3))
         want = cKDTree(xyz).query_ball_point(centres, 0.5)
         assert all(np.array_equal(np.asarray(a, np.int64), b) for a, b in zip(want, _members(xyz, centres, 0.5)))

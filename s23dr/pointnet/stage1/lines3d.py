@@ -583,7 +583,10 @@ def line_candidates(scene: Scene, existing: np.ndarray, cfg: Lines3DConfig = Lin
 def _members(xyz: np.ndarray, centres: np.ndarray, radius: float) -> list[np.ndarray]:
     """Per centre, the indices (ascending) of the points within ``radius`` of it: the squared distances summed
     over x, y, z in that order against ``radius ** 2``, as a KD-tree's ball query tests them, without building a
-    tree of the whole cloud for the few centres (at most ``max_new``)."""
+    tree of the whole cloud for the few centres (at most ``max_new``; a KD-tree for more)."""
+    if len(centres) > 32:
+        return [np.asarray(m, np.int64) for m in cKDTree(xyz).query_ball_point(centres, radius)] if len(xyz) \
+            else [np.zeros(0, np.int64) for _ in range(len(centres))]
     r2 = radius * radius
     out = []
     for c in centres:
