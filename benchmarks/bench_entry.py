@@ -17,7 +17,7 @@ and the median CPU seconds. The first row is run once untimed by every timer (im
 
     python benchmarks/bench_entry.py --data data/speed25 --data data/speed26 --scenes 8 \\
         [--methods pointnet-tuned] [--other-tree /tmp/base] [--threads 1]
-    python benchmarks/bench_entry.py ... --methods pointnet-fused-tuned,pointnet-tuned@weights/colmap
+    python benchmarks/bench_entry.py ... --methods pointnet-fused-tuned,pointnet-tuned@weights/ablation
 
 A method ``NAME@DIR`` is made, and its nets loaded, with the weights of folder ``DIR``.
 """

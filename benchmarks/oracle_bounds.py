@@ -1,7 +1,7 @@
 """Upper bounds of the 3D pipeline's HSS: what perfect Stage-2/3 decisions would score on the same scenes.
 
     python benchmarks/oracle_bounds.py --data data/val25 --scenes 100
-    python benchmarks/oracle_bounds.py --data data/val25 --method pointnet-tuned --weights weights/colmap
+    python benchmarks/oracle_bounds.py --data data/val25 --method pointnet-tuned --weights weights/ablation
     python benchmarks/oracle_bounds.py --data data/val25 --data data/val26 --json B.json --figure B.png
     python benchmarks/oracle_bounds.py --from-json B.json --figure B.png     # the figure again, no scoring
 

@@ -13,7 +13,7 @@ uses on the row's images, outside ``from_row``), the COLMAP parse (``read_colmap
 the rest of ``from_row``. Predict stages: whatever of ``STAGES`` the method calls; ``other``
 is the predict time outside every named stage.
 
-    python benchmarks/profile_entry.py --data data/speed25 --scenes 8 [--methods pointnet-fused-tuned,pointnet-tuned@weights/colmap]
+    python benchmarks/profile_entry.py --data data/speed25 --scenes 8 [--methods pointnet-fused-tuned,pointnet-tuned@weights/ablation]
         [--threads N] [--json out.json]
     python benchmarks/profile_entry.py --data data/speed25 --png    # PNG decode: PIL against cv2
 
