@@ -36,6 +36,13 @@ log = logging.getLogger(__name__)
 
 COLUMNS: tuple[str, ...] = ("order_id", "wf_vertices", "wf_edges", "wf_classifications")
 
+#: held while any writer rewrites its files. The worker pool forks while a writer's timer thread
+#: may be inside pyarrow: a fork waits for the rewrite to end, so no child inherits a lock held by it
+_REWRITING = threading.Lock()
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(before=_REWRITING.acquire, after_in_parent=_REWRITING.release,
+                        after_in_child=_REWRITING.release)
+
 
 def schema():
     """The pyarrow schema of a submission (imported lazily: pyarrow is heavy)."""
@@ -142,11 +149,6 @@ class SubmissionWriter:
             self._rewrite()
         self._thread: threading.Thread | None = None
         if config.flush_seconds > 0:
-            # the worker pool forks while the timer may be inside pyarrow: a fork waits for the
-            # rewrite to end, so no child inherits a lock held by it
-            if hasattr(os, "register_at_fork"):
-                lock = self._lock
-                os.register_at_fork(before=lock.acquire, after_in_parent=lock.release, after_in_child=lock.release)
             self._thread = threading.Thread(target=self._tick, name="submission-writer", daemon=True)
             self._thread.start()
 
@@ -224,6 +226,11 @@ class SubmissionWriter:
 
     def _rewrite(self) -> None:
         """Every path rewritten atomically with all the rows (the lock held)."""
+        with _REWRITING:
+            self._write_files()
+        self._pending, self._since = 0, None
+
+    def _write_files(self) -> None:
         if self._parquet:
             import pyarrow as pa
 
@@ -234,7 +241,6 @@ class SubmissionWriter:
             text = "[" + ", ".join(self._texts + self._extra_texts) + "]"  # what json.dumps gives the list
             for p in self._json:
                 _replace(p, lambda tmp: tmp.write_text(text))
-        self._pending, self._since = 0, None
 
     def __enter__(self) -> "SubmissionWriter":
         return self

@@ -151,3 +151,32 @@ def test_flush_settings_from_the_environment(monkeypatch):
     monkeypatch.delenv(FLUSH_ROWS_ENV)
     monkeypatch.delenv(FLUSH_SECONDS_ENV)
     assert WriterConfig.from_env() == WriterConfig()
+
+
+def test_a_fork_waits_for_a_rewrite_in_progress():
+    """A fork (the worker pool's) while a writer's timer thread is inside a rewrite waits for it to
+    end, so the child never inherits pyarrow's locks held mid-write."""
+    import os
+    import threading
+    import time
+
+    from s23dr import submission
+
+    inside, done = threading.Event(), []
+
+    def rewrite():
+        with submission._REWRITING:
+            inside.set()
+            time.sleep(0.5)
+            done.append(time.monotonic())
+
+    t = threading.Thread(target=rewrite)
+    t.start()
+    inside.wait()
+    pid = os.fork()
+    if pid == 0:
+        os._exit(0)
+    forked = time.monotonic()
+    os.waitpid(pid, 0)
+    t.join()
+    assert done and forked >= done[0]
