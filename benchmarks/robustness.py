@@ -37,7 +37,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from s23dr.synth.corrupt import PRESETS, Corruption  # noqa: E402
+from s23dr.synth.config import Corruption  # noqa: E402
+from s23dr.synth.corrupt import PRESETS  # noqa: E402
 
 log = logging.getLogger("robustness")
 

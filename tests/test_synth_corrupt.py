@@ -12,7 +12,8 @@ import pytest
 from s23dr.colors import GESTALT, VERTEX_CLASSES
 from s23dr.sample import Scene
 from s23dr.synth import SynthConfig, make_scene
-from s23dr.synth.corrupt import PRESETS, Corruption, drop_dots, false_dots
+from s23dr.synth.config import Corruption
+from s23dr.synth.corrupt import PRESETS, drop_dots, false_dots
 from s23dr.synth.scene import iter_scenes, make_scenes
 
 SIZE = (256, 192)

@@ -1,15 +1,48 @@
-"""Every range the synthetic scene generator draws from, in one frozen dataclass.
+"""Every range the synthetic scene generator draws from, in one frozen dataclass, and the
+corruptions it may apply (``Corruption``, applied by ``corrupt.py``).
 
 Distances are metres, angles degrees, pixel sizes are given at a 1024-px-wide image and
 scaled to the rendered width. A ``(lo, hi)`` pair is a uniform range unless noted.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 
-from .corrupt import Corruption
 
 Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Corruption:
+    """Severity of each corruption; 0 = off (the default: a clean scene)."""
+
+    dot_drop: float = 0.0  # share of the Gestalt vertex-dot blobs painted over (their neighbours' colour)
+    false_dots: float = 0.0  # mean number of false vertex dots per view, on the house's faces
+    occluded_dots: float = 0.0  # probability that a vertex hidden by the house itself still gets a dot
+    gestalt_shift_px: float = 0.0  # Gestalt shifted by 0.4-1x this, in a random direction per view
+    gestalt_warp_px: float = 0.0  # amplitude of a smooth random boundary warp of the Gestalt
+    ade_mistakes: float = 0.0  # share of the ADE house pixels relabelled tree, in smooth patches (and as many
+    #                            non-house pixels relabelled house)
+    cloud_thin: float = 0.0  # share of the COLMAP points removed
+    outliers: float = 0.0  # outliers added, as a share of the points: uniform in the cloud's box grown 20 %
+    sky_points: float = 0.0  # far background points added, as a share of the points: 40-90 m away, above
+    #                          the horizon of the cameras, seen by every view they project into
+    pose_rot_deg: float = 0.0  # COLMAP camera error: rotation about a random axis, this many degrees
+    pose_pos_m: float = 0.0  # ... and centre moved this far, in a random direction
+    camera_rot_deg: float = 0.0  # the row's cameras (K, R, t) rotated this much away from COLMAP's
+    camera_pos_m: float = 0.0  # ... and moved this far
+    max_views: int = 0  # keep only the first this many views (row order); 0 = all
+    depth_piecewise: float = 0.0  # each depth map split by a random line; one side scaled by 1 + this
+    depth_far_flatten: float = 0.0  # depth beyond the map's median house depth compressed by this share
+
+    def is_clean(self) -> bool:
+        """Whether every corruption is off."""
+        return self == Corruption()
+
+    def scaled(self, severity: float) -> "Corruption":
+        """Every non-zero setting times ``severity`` (``max_views`` is kept)."""
+        return replace(self, **{f.name: getattr(self, f.name) * severity for f in fields(self)
+                                if f.name != "max_views"})
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Corruptions of a generated scene: what a real row gets wrong, each a generator setting (0 = off).
 
-``Corruption`` holds one severity per kind; ``SynthConfig.corrupt`` carries it, so the same settings serve
+``config.Corruption`` holds one severity per kind; ``SynthConfig.corrupt`` carries it, so the same settings serve
 the robustness benchmark (``benchmarks/robustness.py``) and train-time augmentation. ``corrupt_parts`` applies
 them to a scene's parts in the local frame, before the row is assembled (``scene.make_scene``), each kind
 drawing from its own child stream of the scene's corruption stream: a kind at a new severity changes only
@@ -16,26 +16,11 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from typing import TYPE_CHECKING
-
 from ..colors import ADE, GESTALT, VERTEX_CLASSES
 from ..geometry import Camera
-
-if TYPE_CHECKING:  # config.py imports this module, and pointcloud / render import config
-    from .pointcloud import Cloud
-
-
-def smooth_field(rng: np.random.Generator, h: int, w: int, cells: int) -> np.ndarray:
-    """``render.smooth_field`` (imported on use: see the imports)."""
-    from .render import smooth_field as field
-
-    return field(rng, h, w, cells)
-
-
-def _Cloud(*args) -> "Cloud":
-    from .pointcloud import Cloud
-
-    return Cloud(*args)
+from .config import Corruption
+from .pointcloud import Cloud
+from .render import smooth_field
 
 _DOT_COLOURS = np.array([GESTALT[n] for n in VERTEX_CLASSES], dtype=np.uint8)
 _ADE_HOUSE = np.array([ADE[n] for n in ("house", "building;edifice", "wall")], dtype=np.uint8)
@@ -45,39 +30,6 @@ _ADE_NOT_HOUSE = np.array([ADE[n] for n in ("tree", "sky", "road;route")], dtype
 _HOUSE_GESTALT = np.array([GESTALT[n] for n in ("roof", "horizontal_siding", "vertical_siding", "brick",
                                                 "other_wall", "fascia", "soffit", "window", "door")],
                           dtype=np.uint8)
-
-
-@dataclass(frozen=True)
-class Corruption:
-    """Severity of each corruption; 0 = off (the default: a clean scene)."""
-
-    dot_drop: float = 0.0  # share of the Gestalt vertex-dot blobs painted over (their neighbours' colour)
-    false_dots: float = 0.0  # mean number of false vertex dots per view, on the house's faces
-    occluded_dots: float = 0.0  # probability that a vertex hidden by the house itself still gets a dot
-    gestalt_shift_px: float = 0.0  # Gestalt shifted by 0.4-1x this, in a random direction per view
-    gestalt_warp_px: float = 0.0  # amplitude of a smooth random boundary warp of the Gestalt
-    ade_mistakes: float = 0.0  # share of the ADE house pixels relabelled tree, in smooth patches (and as many
-    #                            non-house pixels relabelled house)
-    cloud_thin: float = 0.0  # share of the COLMAP points removed
-    outliers: float = 0.0  # outliers added, as a share of the points: uniform in the cloud's box grown 20 %
-    sky_points: float = 0.0  # far background points added, as a share of the points: 40-90 m away, above
-    #                          the horizon of the cameras, seen by every view they project into
-    pose_rot_deg: float = 0.0  # COLMAP camera error: rotation about a random axis, this many degrees
-    pose_pos_m: float = 0.0  # ... and centre moved this far, in a random direction
-    camera_rot_deg: float = 0.0  # the row's cameras (K, R, t) rotated this much away from COLMAP's
-    camera_pos_m: float = 0.0  # ... and moved this far
-    max_views: int = 0  # keep only the first this many views (row order); 0 = all
-    depth_piecewise: float = 0.0  # each depth map split by a random line; one side scaled by 1 + this
-    depth_far_flatten: float = 0.0  # depth beyond the map's median house depth compressed by this share
-
-    def is_clean(self) -> bool:
-        """Whether every corruption is off."""
-        return self == Corruption()
-
-    def scaled(self, severity: float) -> "Corruption":
-        """Every non-zero setting times ``severity`` (``max_views`` is kept)."""
-        return replace(self, **{f.name: getattr(self, f.name) * severity for f in fields(self)
-                                if f.name != "max_views"})
 
 
 @dataclass(frozen=True)
@@ -256,7 +208,7 @@ def _subset_cloud(cloud: Cloud, keep: np.ndarray) -> Cloud:
     """The points where ``keep``, with their observations (point indices renumbered)."""
     new = np.cumsum(keep) - 1
     ob = keep[cloud.obs_point]
-    return _Cloud(cloud.xyz[keep], cloud.rgb[keep], cloud.error[keep], new[cloud.obs_point[ob]],
+    return Cloud(cloud.xyz[keep], cloud.rgb[keep], cloud.error[keep], new[cloud.obs_point[ob]],
                  cloud.obs_image[ob], cloud.obs_uv[ob], cloud.source[keep], cloud.dropped_planes)
 
 
@@ -282,7 +234,7 @@ def add_points(cloud: Cloud, xyz: np.ndarray, cams: list[Camera], source: int, r
     renum = np.full(len(xyz), -1, np.int64)
     renum[seen] = np.arange(len(seen)) + len(cloud.xyz)
     rgb = rng.integers(90, 200, size=(len(seen), 3)).astype(np.uint8)
-    return _Cloud(np.concatenate([cloud.xyz, xyz[seen]]), np.concatenate([cloud.rgb, rgb]),
+    return Cloud(np.concatenate([cloud.xyz, xyz[seen]]), np.concatenate([cloud.rgb, rgb]),
                  np.concatenate([cloud.error, rng.uniform(1.0, 2.0, len(seen))]),
                  np.concatenate([cloud.obs_point, renum[p]]), np.concatenate([cloud.obs_image, im]),
                  np.concatenate([cloud.obs_uv, uv]), np.concatenate([cloud.source, np.full(len(seen), source)]),
@@ -317,7 +269,7 @@ def keep_views(parts: SceneParts, n: int) -> SceneParts:
         return parts
     cl = parts.cloud
     ob = cl.obs_image < n
-    cl = _Cloud(cl.xyz, cl.rgb, cl.error, cl.obs_point[ob], cl.obs_image[ob], cl.obs_uv[ob], cl.source,
+    cl = Cloud(cl.xyz, cl.rgb, cl.error, cl.obs_point[ob], cl.obs_image[ob], cl.obs_uv[ob], cl.source,
                cl.dropped_planes)
     seen = np.zeros(len(cl.xyz), bool)
     seen[cl.obs_point] = True

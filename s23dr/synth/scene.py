@@ -23,8 +23,8 @@ from PIL import Image
 from ..geometry import Camera
 from . import cameras as camlib
 from .colmap_model import SparseModel, model_zip
-from .config import SynthConfig
-from .corrupt import Corruption, SceneParts, corrupt_parts
+from .config import Corruption, SynthConfig
+from .corrupt import SceneParts, corrupt_parts
 from .pointcloud import Cloud, make_cloud
 from .render import (EARTH, GRASS, HOUSE, Buffers, Environment, Mesh, ade_image, depth_image, gestalt_image,
                      render_buffers, vertex_visibility)
